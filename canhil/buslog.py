@@ -1,0 +1,111 @@
+"""Bus logs in standard formats, through python-can's writers.
+
+The format follows the file suffix (``.blf``, ``.asc``, ``.log`` for candump,
+``.trc``, ``.csv``; a ``.gz`` suffix compresses text formats). Virtual time
+is mapped onto a fixed epoch (:data:`VIRTUAL_EPOCH`, 2026-01-01 00:00:00 UTC)
+so that a virtual-time run writes the same bytes every time.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import can
+from can.io.asc import ASCWriter
+
+from canhil.errors import UserError
+from canhil.node import Frame
+
+VIRTUAL_EPOCH = 1767225600.0
+"""POSIX time that virtual time 0 maps to in log files (2026-01-01T00:00:00Z)."""
+
+LOG_SUFFIXES = (".blf", ".asc", ".log", ".trc", ".csv", ".mf4", ".txt")
+
+
+class _FixedDateASCWriter(ASCWriter):
+    """python-can's ASC writer with the header date of the first frame, not of the wall clock."""
+
+    def __init__(self, file: Any, start: float, **kwargs: Any) -> None:
+        self._fixed: datetime | None = datetime.fromtimestamp(start, tz=timezone.utc)
+        super().__init__(file, **kwargs)
+
+    def _format_header_datetime(self, dt: datetime) -> str:
+        if self._fixed is not None:
+            dt, self._fixed = self._fixed.replace(tzinfo=None), None
+        return super()._format_header_datetime(dt)
+
+
+def open_writer(path: str | Path, epoch: float = VIRTUAL_EPOCH) -> can.Listener:
+    """A python-can writer for ``path``, chosen by suffix."""
+    path = Path(path)
+    suffixes = [s.lower() for s in path.suffixes]
+    base = suffixes[-2] if suffixes and suffixes[-1] == ".gz" and len(suffixes) > 1 else (
+        suffixes[-1] if suffixes else ""
+    )
+    if base not in LOG_SUFFIXES:
+        raise UserError(f"{path}: unknown log format {base or '(no suffix)'!r}; use one of {', '.join(LOG_SUFFIXES)}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if base == ".asc" and suffixes[-1] == ".asc":
+        return _FixedDateASCWriter(str(path), start=epoch)
+    try:
+        return can.Logger(str(path))
+    except Exception as exc:
+        raise UserError(f"{path}: cannot open log for writing: {exc}") from exc
+
+
+def to_message(t_s: float, frame: Frame, channel: int | str = 0) -> can.Message:
+    """A python-can message for a frame at POSIX time ``t_s``."""
+    return can.Message(
+        timestamp=t_s,
+        arbitration_id=frame.arbitration_id,
+        is_extended_id=frame.is_extended,
+        is_remote_frame=frame.is_remote,
+        is_error_frame=frame.is_error,
+        dlc=len(frame.data),
+        data=frame.data,
+        channel=channel,
+        check=False,
+    )
+
+
+class BusLog:
+    """Streams every frame of a run to a log file.
+
+    Parameters
+    ----------
+    path
+        Output file; the format follows the suffix.
+    epoch
+        POSIX time of virtual time zero (real-time runs pass 0 and real
+        POSIX timestamps in seconds... see :meth:`write_posix`).
+    channel
+        Channel number written with every frame (``0`` = first channel).
+    """
+
+    def __init__(self, path: str | Path, epoch: float = VIRTUAL_EPOCH, channel: int | str = 0) -> None:
+        self.path = Path(path)
+        self.epoch = epoch
+        self.channel = channel
+        self._writer = open_writer(self.path, epoch)
+        self.frames = 0
+
+    def write(self, t_ns: int, frame: Frame) -> None:
+        """Log a frame at virtual time ``t_ns``."""
+        self._writer.on_message_received(to_message(self.epoch + t_ns * 1e-9, frame, self.channel))
+        self.frames += 1
+
+    def write_message(self, msg: can.Message) -> None:
+        """Log a python-can message as it is (real-time runs)."""
+        self._writer.on_message_received(msg)
+        self.frames += 1
+
+    def close(self) -> None:
+        self._writer.stop()
+
+    def __enter__(self) -> BusLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

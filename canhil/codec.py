@@ -1,0 +1,460 @@
+"""DBC codec with the canhil E2E profile.
+
+:class:`Network` loads a DBC with cantools (strict checking) and compiles every
+message into a :class:`MessageCodec`: a flat list of bit fields that encodes
+and decodes with integer shifts, so the virtual-time loop does not pay for a
+general-purpose codec on every frame. Values are the ones cantools computes
+(``tests/test_codec.py`` checks them against ``cantools`` frame by frame).
+
+E2E (see :mod:`canhil.e2e`): :meth:`MessageCodec.encode` fills ``Counter`` and
+``CRC``; :meth:`MessageCodec.check` verifies DLC and CRC; :class:`RxMonitor`
+adds counter continuity, timeouts after 3 cycle times and recovery.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cantools
+import cantools.database
+
+from canhil.e2e import COUNTER_MODULO, e2e_crc
+from canhil.errors import DbcError, DecodeError, EncodeError
+
+COUNTER_SIGNAL = "Counter"
+CRC_SIGNAL = "CRC"
+TIMEOUT_CYCLES = 3
+"""A message is timed out after this many cycle times without a valid frame."""
+
+
+@dataclass(frozen=True)
+class SignalField:
+    """Where one signal sits in the frame and how it scales.
+
+    ``shift`` counts from the least significant bit of the payload read as a
+    little-endian integer (Intel signals) or as a big-endian integer
+    (Motorola signals), so extraction is ``(raw >> shift) & mask`` either way.
+    """
+
+    name: str
+    little_endian: bool
+    shift: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    minimum: float | None
+    maximum: float | None
+    unit: str
+    choices: Mapping[int, str] | None
+    is_float: bool
+    integer_scaling: bool
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
+    def raw_to_physical(self, raw: int) -> float:
+        if self.integer_scaling:
+            return raw * int(self.scale) + int(self.offset)
+        return raw * self.scale + self.offset
+
+
+def _shift_of(signal: Any, length_bytes: int) -> int:
+    if signal.byte_order == "little_endian":
+        return int(signal.start)
+    # Motorola: start is the MSB in DBC "sawtooth" numbering
+    msb_pos = 8 * (signal.start // 8) + (7 - signal.start % 8)
+    lsb_pos = msb_pos + signal.length - 1
+    return 8 * length_bytes - 1 - lsb_pos
+
+
+def _field(signal: Any, length_bytes: int) -> SignalField:
+    choices = None
+    if signal.choices:
+        choices = {int(k): str(v) for k, v in signal.choices.items()}
+    scale = float(signal.scale)
+    offset = float(signal.offset)
+    return SignalField(
+        name=signal.name,
+        little_endian=signal.byte_order == "little_endian",
+        shift=_shift_of(signal, length_bytes),
+        length=int(signal.length),
+        signed=bool(signal.is_signed),
+        scale=scale,
+        offset=offset,
+        minimum=None if signal.minimum is None else float(signal.minimum),
+        maximum=None if signal.maximum is None else float(signal.maximum),
+        unit=signal.unit or "",
+        choices=choices,
+        is_float=bool(signal.is_float),
+        integer_scaling=scale.is_integer() and offset.is_integer() and not signal.is_float,
+    )
+
+
+@dataclass
+class EncodeStats:
+    """Counts of values clamped to their DBC range, per ``(message, signal)``."""
+
+    clamped: dict[tuple[str, str], int] = field(default_factory=dict)
+
+    def count(self, message: str, signal: str) -> None:
+        key = (message, signal)
+        self.clamped[key] = self.clamped.get(key, 0) + 1
+
+    @property
+    def total(self) -> int:
+        return sum(self.clamped.values())
+
+
+class MessageCodec:
+    """Encoder and decoder of one DBC message, with E2E fields.
+
+    Parameters
+    ----------
+    message
+        The cantools message.
+    """
+
+    def __init__(self, message: Any) -> None:
+        self.name: str = message.name
+        self.frame_id: int = message.frame_id
+        self.is_extended: bool = bool(message.is_extended_frame)
+        self.length: int = int(message.length)
+        self.senders: list[str] = list(message.senders)
+        self.cycle_time_ns: int | None = (
+            int(message.cycle_time) * 1_000_000 if message.cycle_time else None
+        )
+        if message.is_multiplexed():
+            raise DbcError(
+                f"message {self.name}: multiplexed messages are not supported by the runtime codec"
+            )
+        fields = [_field(s, self.length) for s in message.signals]
+        self.fields: dict[str, SignalField] = {f.name: f for f in fields}
+        attrs = message.dbc.attributes if message.dbc is not None else {}
+        data_id = attrs.get("E2E_DataID")
+        self.data_id: int | None = int(data_id.value) if data_id is not None else None
+        crc = self.fields.get(CRC_SIGNAL)
+        counter = self.fields.get(COUNTER_SIGNAL)
+        self.protected = crc is not None and counter is not None and self.data_id is not None
+        self.crc_index = -1
+        self._counter_field = counter
+        if self.protected:
+            assert crc is not None
+            if crc.length != 8 or not crc.little_endian or crc.shift % 8:
+                raise DbcError(f"message {self.name}: CRC must fill one whole byte")
+            self.crc_index = crc.shift // 8
+        self.signal_fields: list[SignalField] = [
+            f for f in fields if f.name not in (CRC_SIGNAL, COUNTER_SIGNAL)
+        ] if self.protected else fields
+        self._needs_big = any(not f.little_endian for f in fields)
+        self._needs_little = any(f.little_endian for f in fields)
+
+    @property
+    def signal_names(self) -> list[str]:
+        """Names of the application signals (without ``Counter`` and ``CRC``)."""
+        return [f.name for f in self.signal_fields]
+
+    # -- encoding -----------------------------------------------------------
+
+    def _raw(self, f: SignalField, value: float | str, clamp: bool, stats: EncodeStats | None) -> int:
+        if isinstance(value, str):
+            if f.choices is None:
+                raise EncodeError(f"{self.name}.{f.name}: text value {value!r} but no value table")
+            for raw_choice, label in f.choices.items():
+                if label == value:
+                    return raw_choice & f.mask
+            raise EncodeError(
+                f"{self.name}.{f.name}: {value!r} is not one of {sorted(f.choices.values())}"
+            )
+        value = float(value)
+        if math.isnan(value):
+            raise EncodeError(f"{self.name}.{f.name}: value is NaN")
+        lo, hi = f.minimum, f.maximum
+        if lo is not None and value < lo:
+            if not clamp:
+                raise EncodeError(
+                    f"{self.name}.{f.name}: {value!r} is below the minimum {lo!r}{f.unit and ' ' + f.unit}"
+                )
+            value = lo
+            if stats is not None:
+                stats.count(self.name, f.name)
+        elif hi is not None and value > hi:
+            if not clamp:
+                raise EncodeError(
+                    f"{self.name}.{f.name}: {value!r} is above the maximum {hi!r}{f.unit and ' ' + f.unit}"
+                )
+            value = hi
+            if stats is not None:
+                stats.count(self.name, f.name)
+        raw = round((value - f.offset) / f.scale)
+        if f.signed:
+            lo_raw, hi_raw = -(1 << (f.length - 1)), (1 << (f.length - 1)) - 1
+        else:
+            lo_raw, hi_raw = 0, f.mask
+        if raw < lo_raw or raw > hi_raw:
+            if not clamp:
+                raise EncodeError(
+                    f"{self.name}.{f.name}: {value!r} does not fit in {f.length} bits"
+                )
+            raw = min(max(raw, lo_raw), hi_raw)
+            if stats is not None:
+                stats.count(self.name, f.name)
+        return raw & f.mask
+
+    def encode(
+        self, values: Mapping[str, float | str], counter: int = 0, *, clamp: bool = False,
+        stats: EncodeStats | None = None,
+    ) -> bytes:
+        """Encode physical values into a payload, filling Counter and CRC.
+
+        Parameters
+        ----------
+        values
+            Physical value (or value-table label) of every application signal.
+        counter
+            Alive counter for this frame (taken modulo 16).
+        clamp
+            Clamp out-of-range values to the DBC range (and count them in
+            ``stats``) instead of raising :class:`EncodeError`.
+        """
+        little = 0
+        big = 0
+        for f in self.signal_fields:
+            try:
+                value = values[f.name]
+            except KeyError:
+                raise EncodeError(f"{self.name}: no value for signal {f.name}") from None
+            raw = self._raw(f, value, clamp, stats)
+            if f.little_endian:
+                little |= raw << f.shift
+            else:
+                big |= raw << f.shift
+        if self.protected:
+            cf = self._counter_field
+            assert cf is not None
+            little |= (counter % COUNTER_MODULO) << cf.shift
+        data = bytearray(little.to_bytes(self.length, "little"))
+        if big:
+            for i, b in enumerate(big.to_bytes(self.length, "big")):
+                data[i] |= b
+        if self.protected:
+            assert self.data_id is not None
+            data[self.crc_index] = e2e_crc(self.data_id, data, self.crc_index)
+        return bytes(data)
+
+    # -- decoding -----------------------------------------------------------
+
+    def decode(self, data: bytes, *, choices: bool = False, e2e_fields: bool = False) -> dict[str, Any]:
+        """Physical values of the signals in ``data``.
+
+        Raises :class:`DecodeError` when ``data`` is shorter than the message.
+        """
+        if len(data) < self.length:
+            raise DecodeError(
+                f"{self.name} (0x{self.frame_id:X}): {len(data)} data bytes, DBC says {self.length}"
+            )
+        payload = data[: self.length]
+        little = int.from_bytes(payload, "little") if self._needs_little else 0
+        big = int.from_bytes(payload, "big") if self._needs_big else 0
+        out: dict[str, Any] = {}
+        fields = self.fields.values() if e2e_fields or not self.protected else self.signal_fields
+        for f in fields:
+            raw = ((little if f.little_endian else big) >> f.shift) & f.mask
+            if f.signed and raw >> (f.length - 1):
+                raw -= 1 << f.length
+            if choices and f.choices is not None and raw in f.choices:
+                out[f.name] = f.choices[raw]
+            else:
+                out[f.name] = f.raw_to_physical(raw)
+        return out
+
+    def counter_of(self, data: bytes) -> int:
+        cf = self._counter_field
+        if cf is None:
+            return 0
+        return (data[cf.shift // 8] >> (cf.shift % 8)) & cf.mask if cf.shift % 8 + cf.length <= 8 \
+            else (int.from_bytes(data, "little") >> cf.shift) & cf.mask
+
+    def check(self, data: bytes) -> str | None:
+        """E2E check of one frame: ``None`` if good, else ``"dlc"`` or ``"crc"``."""
+        if len(data) != self.length:
+            return "dlc"
+        if self.protected:
+            assert self.data_id is not None
+            if data[self.crc_index] != e2e_crc(self.data_id, data, self.crc_index):
+                return "crc"
+        return None
+
+
+class Network:
+    """The CAN network of a DBC file: message codecs by name and by id.
+
+    Parameters
+    ----------
+    dbc
+        Path of the DBC file; defaults to the project's ``dbc/canhil.dbc``.
+    """
+
+    def __init__(self, dbc: str | Path | None = None) -> None:
+        if dbc is None:
+            from dbc import DBC_PATH
+
+            dbc = DBC_PATH
+        self.path = Path(dbc)
+        if not self.path.is_file():
+            raise DbcError(f"{self.path}: no such DBC file")
+        try:
+            self.db = cantools.database.load_file(str(self.path), strict=True)
+        except Exception as exc:  # cantools raises several types for a bad file
+            raise DbcError(f"{self.path}: cannot load DBC: {exc}") from exc
+        if not isinstance(self.db, cantools.database.can.Database):
+            raise DbcError(f"{self.path}: not a CAN database")
+        self.messages: dict[str, MessageCodec] = {}
+        self.by_id: dict[tuple[int, bool], MessageCodec] = {}
+        for m in self.db.messages:
+            codec = MessageCodec(m)
+            self.messages[codec.name] = codec
+            self.by_id[(codec.frame_id, codec.is_extended)] = codec
+        bitrate = self.db.dbc.attributes.get("Baudrate") if self.db.dbc is not None else None
+        self.bitrate: int = int(bitrate.value) if bitrate is not None else 500_000
+
+    def __getitem__(self, name: str) -> MessageCodec:
+        try:
+            return self.messages[name]
+        except KeyError:
+            raise DbcError(f"{self.path.name}: no message named {name!r}") from None
+
+    def lookup(self, frame_id: int, is_extended: bool = False) -> MessageCodec | None:
+        """Codec of an identifier, or ``None`` for an id the DBC does not define."""
+        return self.by_id.get((frame_id, is_extended))
+
+    def sent_by(self, node: str) -> list[MessageCodec]:
+        return [m for m in self.messages.values() if node in m.senders]
+
+
+_DEFAULT: Network | None = None
+
+
+def default_network() -> Network:
+    """The project DBC, loaded once per process."""
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = Network()
+    return _DEFAULT
+
+
+@dataclass
+class Reception:
+    """Result of receiving one frame of a known message."""
+
+    message: str
+    t_ns: int
+    values: dict[str, Any]
+    error: str | None
+    """``None`` for a good frame, else ``"dlc"``, ``"crc"``, ``"counter_repeated"`` or ``"counter_skipped"``."""
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+class RxMonitor:
+    """Receive-side E2E and timeout state of one message.
+
+    A frame is *good* when its DLC and CRC are right and its counter is the
+    previous one plus one (the first frame, and the first after a timeout,
+    only resynchronise the counter). The message is *valid* at time ``t``
+    when at least ``recovery_frames`` consecutive good frames have arrived
+    since the last bad one and the last good frame is no older than
+    ``TIMEOUT_CYCLES`` cycle times.
+
+    Parameters
+    ----------
+    codec
+        The message.
+    timeout_ns
+        Override of the timeout (default ``TIMEOUT_CYCLES`` × DBC cycle time).
+    recovery_frames
+        Consecutive good frames needed to become valid again.
+    """
+
+    def __init__(self, codec: MessageCodec, timeout_ns: int | None = None, recovery_frames: int = 2) -> None:
+        self.codec = codec
+        cycle = codec.cycle_time_ns
+        self.timeout_ns: int | None = timeout_ns if timeout_ns is not None else (
+            TIMEOUT_CYCLES * cycle if cycle else None
+        )
+        self.recovery_frames = max(1, recovery_frames)
+        self.last_counter: int | None = None
+        self.last_good_ns: int | None = None
+        self.last_rx_ns: int | None = None
+        self.good_streak = 0
+        self.values: dict[str, Any] = {}
+        self.frames = 0
+        self.errors: dict[str, int] = {"dlc": 0, "crc": 0, "counter_repeated": 0, "counter_skipped": 0}
+        self.timeouts = 0
+        self._timed_out = False
+
+    def receive(self, t_ns: int, data: bytes) -> Reception:
+        """Check one frame and update the state; returns what was received."""
+        codec = self.codec
+        self.frames += 1
+        self._note_timeout(t_ns)
+        error = codec.check(data)
+        values: dict[str, Any] = {}
+        if error is None:
+            values = codec.decode(data)
+            if codec.protected:
+                counter = codec.counter_of(data)
+                fresh = self.last_counter is None or self._timed_out
+                if not fresh:
+                    assert self.last_counter is not None
+                    delta = (counter - self.last_counter) % COUNTER_MODULO
+                    if delta == 0:
+                        error = "counter_repeated"
+                    elif delta != 1:
+                        error = "counter_skipped"
+                self.last_counter = counter
+        self.last_rx_ns = t_ns
+        if error is None:
+            self.good_streak += 1
+            self.last_good_ns = t_ns
+            self.values = values
+            self._timed_out = False
+        else:
+            self.errors[error] += 1
+            self.good_streak = 0
+        return Reception(codec.name, t_ns, values, error)
+
+    def _note_timeout(self, t_ns: int) -> None:
+        if not self._timed_out and self.is_timed_out(t_ns):
+            self._timed_out = True
+            self.timeouts += 1
+            self.good_streak = 0
+
+    def is_timed_out(self, t_ns: int) -> bool:
+        """True when no good frame arrived for the timeout (or none ever)."""
+        if self.last_good_ns is None:
+            return True
+        return self.timeout_ns is not None and t_ns - self.last_good_ns > self.timeout_ns
+
+    def is_valid(self, t_ns: int) -> bool:
+        """True when the latest values may be used at time ``t_ns``."""
+        if self.is_timed_out(t_ns):
+            self._note_timeout(t_ns)
+            return False
+        return self.good_streak >= self.recovery_frames
+
+    @property
+    def error_count(self) -> int:
+        return sum(self.errors.values())
+
+
+def encode_all(network: Network, frames: Iterable[tuple[str, Mapping[str, float | str], int]]) -> list[bytes]:
+    """Encode ``(message, values, counter)`` triples (a convenience for tests and tools)."""
+    return [network[name].encode(values, counter) for name, values, counter in frames]

@@ -1,0 +1,262 @@
+"""Classic CAN frame lengths with real bit stuffing, and bus load.
+
+A CAN controller inserts a complementary *stuff bit* after five identical
+bits in the stuffed region (start of frame through the CRC sequence); stuff
+bits count towards the next run. The fixed-form tail (CRC delimiter, ACK
+slot and delimiter, 7-bit end of frame) is not stuffed, and 3 bits of
+intermission separate two frames.
+
+For a standard data frame of 8 bytes the length lies in 111..135 bits with
+intermission (108 + 3 unstuffed, at most 24 stuff bits).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+INTERMISSION_BITS = 3
+"""Interframe space between two frames on a busy bus (bits)."""
+TAIL_BITS = 1 + 2 + 7
+"""CRC delimiter, ACK slot + delimiter, end of frame (bits, never stuffed)."""
+ERROR_FRAME_BITS = 6 + 8
+"""Active error flag plus error delimiter (bits), without superposition."""
+
+_CRC15_POLY = 0x4599
+
+
+def crc15(bits: Sequence[int]) -> int:
+    """CAN CRC-15 (polynomial 0x4599) over a bit sequence, MSB first."""
+    crc = 0
+    for bit in bits:
+        nxt = bit ^ ((crc >> 14) & 1)
+        crc = (crc << 1) & 0x7FFF
+        if nxt:
+            crc ^= _CRC15_POLY
+    return crc
+
+
+def _bits(value: int, width: int) -> list[int]:
+    return [(value >> (width - 1 - i)) & 1 for i in range(width)]
+
+
+def frame_bits_unstuffed(
+    arbitration_id: int, data: bytes, is_extended: bool = False, is_remote: bool = False,
+    dlc: int | None = None,
+) -> list[int]:
+    """The stuffed region of a classic CAN frame (SOF .. CRC sequence) as bits.
+
+    Parameters
+    ----------
+    arbitration_id
+        11-bit (standard) or 29-bit (extended) identifier.
+    data
+        Payload, 0..8 bytes (ignored for a remote frame).
+    is_extended, is_remote
+        Frame format and type.
+    dlc
+        Data length code; defaults to ``len(data)``.
+    """
+    if dlc is None:
+        dlc = len(data)
+    if not 0 <= dlc <= 15:
+        raise ValueError(f"DLC {dlc} out of range 0..15")
+    n_data = 0 if is_remote else min(dlc, 8)
+    if len(data) < n_data:
+        raise ValueError(f"frame 0x{arbitration_id:X}: DLC {dlc} but {len(data)} data bytes")
+    rtr = 1 if is_remote else 0
+    bits = [0]  # start of frame (dominant)
+    if is_extended:
+        if not 0 <= arbitration_id < 1 << 29:
+            raise ValueError(f"extended identifier 0x{arbitration_id:X} out of range")
+        bits += _bits(arbitration_id >> 18, 11)
+        bits += [1, 1]  # SRR, IDE (recessive)
+        bits += _bits(arbitration_id & 0x3FFFF, 18)
+        bits += [rtr, 0, 0]  # RTR, r1, r0
+    else:
+        if not 0 <= arbitration_id < 1 << 11:
+            raise ValueError(f"standard identifier 0x{arbitration_id:X} out of range")
+        bits += _bits(arbitration_id, 11)
+        bits += [rtr, 0, 0]  # RTR, IDE (dominant), r0
+    bits += _bits(dlc, 4)
+    for byte in data[:n_data]:
+        bits += _bits(byte, 8)
+    bits += _bits(crc15(bits), 15)
+    return bits
+
+
+def count_stuff_bits(bits: Iterable[int]) -> int:
+    """Number of stuff bits a transmitter inserts into ``bits``."""
+    stuffed = 0
+    run_bit = -1
+    run = 0
+    for bit in bits:
+        if bit == run_bit:
+            run += 1
+        else:
+            run_bit, run = bit, 1
+        if run == 5:
+            stuffed += 1
+            # the stuff bit is the complement and starts a new run of one
+            run_bit, run = 1 - bit, 1
+    return stuffed
+
+
+def frame_length_bits(
+    arbitration_id: int, data: bytes, is_extended: bool = False, is_remote: bool = False,
+    dlc: int | None = None, intermission: bool = True,
+) -> int:
+    """Exact length of a classic CAN frame on the wire, in bits.
+
+    Counts the real stuff bits of this frame's own bits (identifier, control
+    field, data and CRC), plus the unstuffed tail and, by default, the
+    3-bit intermission.
+    """
+    bits = frame_bits_unstuffed(arbitration_id, data, is_extended, is_remote, dlc)
+    total = len(bits) + count_stuff_bits(bits) + TAIL_BITS
+    return total + INTERMISSION_BITS if intermission else total
+
+
+@dataclass(frozen=True)
+class BusLoad:
+    """Bus load over a window."""
+
+    bits: int
+    seconds: float
+    bitrate: int
+
+    @property
+    def load(self) -> float:
+        """Fraction of the bus time occupied, 0..1."""
+        return self.bits / (self.seconds * self.bitrate) if self.seconds > 0 else 0.0
+
+
+def bus_load(frames: Iterable[tuple[int, bytes, bool]], seconds: float, bitrate: int = 500_000) -> BusLoad:
+    """Bus load of ``(arbitration_id, data, is_extended)`` frames sent within ``seconds``."""
+    bits = sum(frame_length_bits(i, d, e) for i, d, e in frames)
+    return BusLoad(bits, seconds, bitrate)
+
+
+# --- fast path -------------------------------------------------------------
+# The virtual bus computes a length for every frame it carries, so the
+# reference implementation above (bit lists) is replaced on the hot path by
+# byte-wise tables: a CRC-15 table and a stuffing state machine whose state is
+# (value of the current run, run length).
+
+
+def _crc15_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = 0
+        for i in range(8):
+            bit = (byte >> (7 - i)) & 1
+            nxt = bit ^ ((crc >> 14) & 1)
+            crc = (crc << 1) & 0x7FFF
+            if nxt:
+                crc ^= _CRC15_POLY
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC15_TABLE = _crc15_table()
+
+
+def _stuff_table() -> tuple[tuple[int, int], ...]:
+    """For state s = run_bit * 8 + run_len and a byte b: (new state, stuff bits)."""
+    out: list[tuple[int, int]] = []
+    for state in range(16):
+        run_bit, run = state >> 3, state & 7
+        for byte in range(256):
+            rb, rn, stuffed = run_bit, run, 0
+            for i in range(8):
+                bit = (byte >> (7 - i)) & 1
+                if bit == rb:
+                    rn += 1
+                else:
+                    rb, rn = bit, 1
+                if rn == 5:
+                    stuffed += 1
+                    rb, rn = 1 - bit, 1
+            out.append(((rb << 3) | rn, stuffed))
+    return tuple(out)
+
+
+_STUFF_TABLE = _stuff_table()
+
+
+def _fast_length(value: int, nbits: int) -> int:
+    """Stuffed length of the SOF..CRC region given as an ``nbits``-bit integer before CRC."""
+    # CRC-15, leading odd bits bitwise, then whole bytes via the table
+    crc = 0
+    lead = nbits % 8
+    for i in range(lead):
+        bit = (value >> (nbits - 1 - i)) & 1
+        nxt = bit ^ ((crc >> 14) & 1)
+        crc = (crc << 1) & 0x7FFF
+        if nxt:
+            crc ^= _CRC15_POLY
+    table = _CRC15_TABLE
+    for shift in range(nbits - lead - 8, -1, -8):
+        byte = (value >> shift) & 0xFF
+        crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ byte) & 0xFF]
+    full = (value << 15) | crc
+    total = nbits + 15
+    # stuffing: process from MSB in bytes; pad the tail by replaying its bits
+    state = 0b1000 | 0  # sentinel: run of zero length (a recessive idle bus before SOF)
+    stuffed = 0
+    stuff = _STUFF_TABLE
+    nbytes, rem = divmod(total, 8)
+    for k in range(nbytes):
+        byte = (full >> (total - 8 * (k + 1))) & 0xFF
+        state, s = stuff[(state << 8) | byte]
+        stuffed += s
+    if rem:
+        rb, rn = state >> 3, state & 7
+        for i in range(rem):
+            bit = (full >> (rem - 1 - i)) & 1
+            if bit == rb:
+                rn += 1
+            else:
+                rb, rn = bit, 1
+            if rn == 5:
+                stuffed += 1
+                rb, rn = 1 - bit, 1
+    return total + stuffed
+
+
+_LENGTH_CACHE: dict[tuple[int, bool, bool, int, bytes], int] = {}
+_LENGTH_CACHE_MAX = 1 << 16
+
+
+def frame_length_fast(
+    arbitration_id: int, data: bytes, is_extended: bool = False, is_remote: bool = False,
+    dlc: int | None = None,
+) -> int:
+    """Same value as :func:`frame_length_bits` (with intermission), computed with tables."""
+    if dlc is None:
+        dlc = len(data)
+    key = (arbitration_id, is_extended, is_remote, dlc, data)
+    hit = _LENGTH_CACHE.get(key)
+    if hit is not None:
+        return hit
+    n_data = 0 if is_remote else min(dlc, 8)
+    rtr = 1 if is_remote else 0
+    if is_extended:
+        value = arbitration_id >> 18  # SOF (0) then 11 base bits
+        value = (value << 2) | 0b11  # SRR, IDE
+        value = (value << 18) | (arbitration_id & 0x3FFFF)
+        value = (value << 3) | (rtr << 2)
+        nbits = 1 + 11 + 2 + 18 + 3
+    else:
+        value = (arbitration_id << 3) | (rtr << 2)
+        nbits = 1 + 11 + 3
+    value = (value << 4) | dlc
+    nbits += 4
+    if n_data:
+        value = (value << (8 * n_data)) | int.from_bytes(data[:n_data], "big")
+        nbits += 8 * n_data
+    length = _fast_length(value, nbits) + TAIL_BITS + INTERMISSION_BITS
+    if len(_LENGTH_CACHE) >= _LENGTH_CACHE_MAX:
+        _LENGTH_CACHE.clear()
+    _LENGTH_CACHE[key] = length
+    return length

@@ -1,0 +1,192 @@
+"""The one node API that plant, ECU and tester share.
+
+A :class:`Node` is logic only. It *declares* what it does:
+
+* periodic transmit tasks (:meth:`Node.transmit`): the period comes from the
+  DBC ``GenMsgCycleTime`` unless overridden, with an optional phase offset;
+  the producer returns the physical values to send (or ``None`` to skip);
+* periodic compute tasks (:meth:`Node.every`), e.g. a 1 ms control loop;
+* receive handlers (:meth:`Node.on`), called with each checked frame.
+
+A runtime (:mod:`canhil.virtual` or :mod:`canhil.realtime`) drives it and
+hands it the time: a node never sleeps and never reads a clock. Every input
+message has an :class:`~canhil.codec.RxMonitor` (CRC, counter, timeout) in
+``node.inputs``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from canhil.codec import EncodeStats, MessageCodec, Network, Reception, RxMonitor
+from canhil.errors import UserError
+
+NS_PER_S = 1_000_000_000
+Values = Mapping[str, float | str]
+Producer = Callable[[int], Values | None]
+Handler = Callable[[int, Reception], None]
+TaskFn = Callable[[int], None]
+
+
+@dataclass(slots=True)
+class Frame:
+    """A classic CAN frame as the runtimes move it (timestamps live outside)."""
+
+    arbitration_id: int
+    data: bytes
+    is_extended: bool = False
+    is_remote: bool = False
+    is_error: bool = False
+    sender: str = ""
+    """DBC node name of the sender (``""`` when unknown, e.g. from a real bus)."""
+
+
+class Port(Protocol):
+    """What a runtime offers a node: a way to put a frame on the bus."""
+
+    def send(self, frame: Frame) -> None: ...
+
+
+@dataclass
+class Task:
+    """A periodic activity of a node."""
+
+    name: str
+    period_ns: int
+    phase_ns: int
+    run: TaskFn
+    lateness_ns: list[int] = field(default_factory=list)
+    """Measured lateness of each activation (real time only)."""
+
+
+def seconds_to_ns(seconds: float) -> int:
+    return round(seconds * NS_PER_S)
+
+
+class Node:
+    """Base class of every bus node.
+
+    Parameters
+    ----------
+    network
+        The DBC network.
+    name
+        The node's DBC name (``ECU``, ``PLANT``, ``TESTER``): counters are
+        kept per sender.
+    clamp
+        Clamp out-of-range physical values at encode time (counted in
+        ``encode_stats``) instead of raising.
+    """
+
+    def __init__(self, network: Network, name: str, *, clamp: bool = True) -> None:
+        self.network = network
+        self.name = name
+        self.clamp = clamp
+        self.encode_stats = EncodeStats()
+        self.tasks: list[Task] = []
+        self.handlers: dict[str, list[Handler]] = {}
+        self.inputs: dict[str, RxMonitor] = {}
+        self.raw_handlers: list[Callable[[int, Frame], None]] = []
+        self._counters: dict[str, int] = {}
+        self._port: Port | None = None
+        self.now_ns = 0
+        self.sent_frames = 0
+
+    # -- declarations -------------------------------------------------------
+
+    def transmit(
+        self, message: str, producer: Producer, *, period_s: float | None = None,
+        phase_s: float = 0.0,
+    ) -> Task:
+        """Send ``message`` periodically with the values ``producer(t_ns)`` returns."""
+        codec = self.network[message]
+        if period_s is None:
+            if codec.cycle_time_ns is None:
+                raise UserError(f"message {message} has no GenMsgCycleTime: give period_s")
+            period_ns = codec.cycle_time_ns
+        else:
+            period_ns = seconds_to_ns(period_s)
+
+        def run(t_ns: int) -> None:
+            values = producer(t_ns)
+            if values is not None:
+                self.send(message, values)
+
+        task = Task(f"{self.name}:{message}", period_ns, seconds_to_ns(phase_s), run)
+        self.tasks.append(task)
+        return task
+
+    def every(self, period_s: float, fn: TaskFn, *, phase_s: float = 0.0, name: str = "task") -> Task:
+        """Run ``fn(t_ns)`` every ``period_s`` seconds."""
+        task = Task(f"{self.name}:{name}", seconds_to_ns(period_s), seconds_to_ns(phase_s), fn)
+        self.tasks.append(task)
+        return task
+
+    def on(self, message: str, handler: Handler | None = None, *, timeout_s: float | None = None,
+           recovery_frames: int = 2) -> RxMonitor:
+        """Receive ``message``: monitor it and call ``handler(t_ns, reception)`` for each frame."""
+        codec = self.network[message]
+        monitor = self.inputs.get(message)
+        if monitor is None:
+            timeout_ns = None if timeout_s is None else seconds_to_ns(timeout_s)
+            monitor = RxMonitor(codec, timeout_ns=timeout_ns, recovery_frames=recovery_frames)
+            self.inputs[message] = monitor
+        if handler is not None:
+            self.handlers.setdefault(message, []).append(handler)
+        return monitor
+
+    def on_any(self, handler: Callable[[int, Frame], None]) -> None:
+        """Call ``handler(t_ns, frame)`` for every frame received (known or not)."""
+        self.raw_handlers.append(handler)
+
+    # -- runtime side -------------------------------------------------------
+
+    def attach(self, port: Port) -> None:
+        """Called by the runtime before the first task runs."""
+        self._port = port
+
+    def start(self, t_ns: int) -> None:
+        """Hook called once at the start of a run (time ``t_ns``)."""
+
+    def stop(self, t_ns: int) -> None:
+        """Hook called once at the end of a run."""
+
+    def deliver(self, t_ns: int, frame: Frame) -> None:
+        """Hand a received frame to the node (runtime side)."""
+        self.now_ns = t_ns
+        for raw in self.raw_handlers:
+            raw(t_ns, frame)
+        if frame.is_error or frame.is_remote:
+            return
+        codec = self.network.lookup(frame.arbitration_id, frame.is_extended)
+        if codec is None:
+            return
+        monitor = self.inputs.get(codec.name)
+        if monitor is None:
+            return
+        reception = monitor.receive(t_ns, frame.data)
+        for handler in self.handlers.get(codec.name, ()):
+            handler(t_ns, reception)
+
+    # -- helpers for node logic ---------------------------------------------
+
+    def send(self, message: str, values: Values) -> None:
+        """Encode and send one frame now (counter and CRC filled)."""
+        codec: MessageCodec = self.network[message]
+        counter = self._counters.get(message, 0)
+        self._counters[message] = (counter + 1) % 16
+        data = codec.encode(values, counter, clamp=self.clamp, stats=self.encode_stats)
+        if self._port is None:
+            raise RuntimeError(f"node {self.name} is not attached to a runtime")
+        self.sent_frames += 1
+        self._port.send(Frame(codec.frame_id, data, codec.is_extended, sender=self.name))
+
+    def valid(self, message: str, t_ns: int | None = None) -> bool:
+        """Whether the latest ``message`` values may be used now."""
+        return self.inputs[message].is_valid(self.now_ns if t_ns is None else t_ns)
+
+    def latest(self, message: str) -> dict[str, Any]:
+        """The latest good values of an input message (empty before the first)."""
+        return self.inputs[message].values

@@ -1,0 +1,285 @@
+"""A simulated classic CAN bus for the virtual-time runtime.
+
+Each data frame occupies the bus for its exact length in bits, with the
+stuff bits of its own content (:func:`canhil.frames.frame_length_fast`),
+followed by 3 bits of intermission. When the bus goes idle, the frames
+pending at the head of every node's transmit queue arbitrate: the lowest
+arbitration field wins (standard before extended for the same base id, data
+before remote). A frame is delivered to every other node, and to the log, at
+its end of frame. Faults (:mod:`canhil.faults`) are applied with a seeded
+generator, so the same seed gives the same bus.
+"""
+
+from __future__ import annotations
+
+import heapq
+import random
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from canhil.faults import (
+    Babble,
+    BusOff,
+    Corrupt,
+    Delay,
+    Drop,
+    ErrorFrames,
+    FaultPlan,
+    Silence,
+)
+from canhil.frames import ERROR_FRAME_BITS, INTERMISSION_BITS, frame_length_fast
+from canhil.node import Frame
+
+BUSOFF_RECOVERY_BITS = 128 * 11
+TEC_BUSOFF = 255
+
+
+def arbitration_key(frame: Frame) -> tuple[int, int, int, int, int]:
+    """Sort key of the arbitration field: a smaller key wins (dominant 0 bits)."""
+    i = frame.arbitration_id
+    if frame.is_extended:
+        return (i >> 18, 1, 1, i & 0x3FFFF, 1 if frame.is_remote else 0)
+    return (i, 1 if frame.is_remote else 0, 0, 0, 0)
+
+
+@dataclass
+class BusStats:
+    """What happened on the bus during a run."""
+
+    frames: int = 0
+    busy_bits: int = 0
+    error_frames: int = 0
+    dropped: int = 0
+    delayed: int = 0
+    corrupted: int = 0
+    silenced: int = 0
+    babbled: int = 0
+    busoff_events: int = 0
+    lost_busoff: int = 0
+    per_id: dict[int, int] = field(default_factory=dict)
+
+
+class SimBus:
+    """The bus model. The runtime calls :meth:`submit` and the event handlers.
+
+    Parameters
+    ----------
+    schedule
+        ``schedule(t_ns, kind, payload)`` puts an event on the runtime's queue.
+    deliver
+        ``deliver(t_ns, frame)`` hands a finished frame to every node but its
+        sender, and to the log.
+    bitrate
+        Bits per second (default 500 kbit/s).
+    faults, seed
+        Fault plan and the seed of its random generator.
+    """
+
+    EV_END = 0
+    EV_ENQUEUE = 2
+    EV_ARBITRATE = 3
+
+    def __init__(
+        self,
+        schedule: Callable[[int, int, object], None],
+        deliver: Callable[[int, Frame], None],
+        bitrate: int = 500_000,
+        faults: FaultPlan | None = None,
+        seed: int = 0,
+    ) -> None:
+        if bitrate <= 0:
+            raise ValueError(f"bitrate must be positive, got {bitrate}")
+        self.bitrate = bitrate
+        self.bit_ns = 1_000_000_000 / bitrate
+        self._schedule = schedule
+        self._deliver = deliver
+        self.rng = random.Random(seed)
+        self.queues: dict[str, list[tuple[tuple[int, int, int, int, int], int, Frame]]] = {}
+        self._seq = 0
+        self.idle_at_ns = 0
+        self.busy = False
+        self._arbitration_pending = False
+        self.current: tuple[str, Frame] | None = None
+        self.stats = BusStats()
+        self.tec: dict[str, int] = {}
+        self.busoff_until: dict[str, int] = {}
+        plan = faults or FaultPlan()
+        self.drops: list[Drop] = plan.of(Drop)
+        self.delays: list[Delay] = plan.of(Delay)
+        self.corrupts: list[Corrupt] = plan.of(Corrupt)
+        self.silences: list[Silence] = plan.of(Silence)
+        self.babbles: list[Babble] = plan.of(Babble)
+        self.errors: list[ErrorFrames] = plan.of(ErrorFrames)
+        self.busoffs: list[BusOff] = plan.of(BusOff)
+        self._send_faults = bool(self.drops or self.delays or self.corrupts or self.silences)
+
+    def start(self) -> None:
+        """Schedule the time-driven faults (babble windows, bus-off)."""
+        for b in self.babbles:
+            self._schedule(b.window.start_ns, self.EV_ARBITRATE, None)
+        for bo in self.busoffs:
+            self._schedule(bo.at_ns, self.EV_ENQUEUE, bo)
+
+    def _ns(self, bits: int) -> int:
+        return round(bits * self.bit_ns)
+
+    # -- transmit side --------------------------------------------------------
+
+    def submit(self, t_ns: int, frame: Frame) -> None:
+        """A node hands a frame to its CAN controller at ``t_ns``."""
+        if self._send_faults:
+            ident = frame.arbitration_id
+            for s in self.silences:
+                if s.node == frame.sender and s.window.active(t_ns):
+                    self.stats.silenced += 1
+                    return
+            for d in self.drops:
+                if d.window.active(t_ns) and (d.ids is None or ident in d.ids) and (
+                    d.probability >= 1.0 or self.rng.random() < d.probability
+                ):
+                    self.stats.dropped += 1
+                    return
+            for c in self.corrupts:
+                if c.window.active(t_ns) and (c.ids is None or ident in c.ids) and (
+                    c.probability >= 1.0 or self.rng.random() < c.probability
+                ) and frame.data:
+                    data = bytearray(frame.data)
+                    for _ in range(max(1, c.bits)):
+                        bit = self.rng.randrange(8 * len(data))
+                        data[bit // 8] ^= 1 << (bit % 8)
+                    frame = Frame(frame.arbitration_id, bytes(data), frame.is_extended,
+                                  frame.is_remote, False, frame.sender)
+                    self.stats.corrupted += 1
+            for dl in self.delays:
+                if dl.window.active(t_ns) and (dl.ids is None or ident in dl.ids) and (
+                    dl.probability >= 1.0 or self.rng.random() < dl.probability
+                ):
+                    self.stats.delayed += 1
+                    self._schedule(t_ns + dl.delay_ns, self.EV_ENQUEUE, frame)
+                    return
+        self._enqueue(t_ns, frame)
+
+    def _enqueue(self, t_ns: int, frame: Frame) -> None:
+        until = self.busoff_until.get(frame.sender)
+        if until is not None:
+            if t_ns < until:
+                self.stats.lost_busoff += 1
+                return
+            del self.busoff_until[frame.sender]
+        queue = self.queues.get(frame.sender)
+        if queue is None:
+            queue = self.queues[frame.sender] = []
+        self._seq += 1
+        heapq.heappush(queue, (arbitration_key(frame), self._seq, frame))
+        self._request_arbitration(t_ns)
+
+    def _request_arbitration(self, t_ns: int) -> None:
+        if not self.busy and not self._arbitration_pending:
+            self._arbitration_pending = True
+            self._schedule(max(t_ns, self.idle_at_ns), self.EV_ARBITRATE, None)
+
+    # -- event handlers -------------------------------------------------------
+
+    def on_enqueue(self, t_ns: int, payload: object) -> None:
+        if isinstance(payload, BusOff):
+            self._go_busoff(t_ns, payload.node, payload.recovery_ns)
+        elif isinstance(payload, Frame):
+            self._enqueue(t_ns, payload)
+
+    def _go_busoff(self, t_ns: int, node: str, recovery_ns: int | None) -> None:
+        duration = recovery_ns if recovery_ns is not None else self._ns(BUSOFF_RECOVERY_BITS)
+        self.busoff_until[node] = t_ns + duration
+        self.stats.busoff_events += 1
+        self.tec[node] = 0
+        queue = self.queues.get(node)
+        if queue:
+            self.stats.lost_busoff += len(queue)
+            queue.clear()
+
+    def on_arbitrate(self, t_ns: int) -> None:
+        if self.busy:
+            # e.g. a babble window opened while a frame is on the bus: the
+            # end-of-frame handler arbitrates again
+            return
+        self._arbitration_pending = False
+        if t_ns < self.idle_at_ns:
+            self._request_arbitration(t_ns)
+            return
+        best_key = None
+        best_node = ""
+        for node, queue in self.queues.items():
+            if queue and (best_key is None or queue[0][0] < best_key):
+                best_key = queue[0][0]
+                best_node = node
+        frame: Frame | None = None
+        if self.babbles:
+            for b in self.babbles:
+                if b.window.active(t_ns):
+                    cand = Frame(b.arbitration_id, b.data, sender="BABBLER")
+                    key = arbitration_key(cand)
+                    if best_key is None or key < best_key:
+                        best_key, best_node, frame = key, "BABBLER", cand
+                    break
+        if best_key is None:
+            return
+        if frame is None:
+            frame = self.queues[best_node][0][2]
+        bits = frame_length_fast(frame.arbitration_id, frame.data, frame.is_extended, frame.is_remote)
+        if self.errors and best_node != "BABBLER":
+            for e in self.errors:
+                if e.window.active(t_ns) and (e.ids is None or frame.arbitration_id in e.ids) and (
+                    e.probability >= 1.0 or self.rng.random() < e.probability
+                ):
+                    self._error_frame(t_ns, best_node, frame, bits)
+                    return
+        self.busy = True
+        self.current = (best_node, frame)
+        end = t_ns + self._ns(bits - INTERMISSION_BITS)
+        self.idle_at_ns = t_ns + self._ns(bits)
+        self.stats.busy_bits += bits
+        self._schedule(end, self.EV_END, None)
+
+    def _error_frame(self, t_ns: int, node: str, frame: Frame, bits: int) -> None:
+        # the error is detected somewhere in the frame; an error flag and
+        # delimiter follow, then intermission and a retransmission attempt
+        at_bit = self.rng.randrange(1, bits - INTERMISSION_BITS)
+        occupied = at_bit + ERROR_FRAME_BITS + INTERMISSION_BITS
+        self.busy = True
+        self.current = (node, Frame(frame.arbitration_id, b"", frame.is_extended, False, True, node))
+        self.idle_at_ns = t_ns + self._ns(occupied)
+        self.stats.busy_bits += occupied
+        self.stats.error_frames += 1
+        tec = self.tec.get(node, 0) + 8
+        self.tec[node] = tec
+        self._schedule(t_ns + self._ns(at_bit + ERROR_FRAME_BITS), self.EV_END, None)
+        if tec > TEC_BUSOFF:
+            self._busoff_after = node
+        else:
+            self._busoff_after = ""
+
+    _busoff_after = ""
+
+    def on_end(self, t_ns: int) -> None:
+        assert self.current is not None
+        node, frame = self.current
+        self.current = None
+        self.busy = False
+        if frame.is_error:
+            self._deliver(t_ns, frame)
+            if self._busoff_after:
+                self._go_busoff(t_ns, self._busoff_after, None)
+                self._busoff_after = ""
+        else:
+            if node == "BABBLER":
+                self.stats.babbled += 1
+            else:
+                heapq.heappop(self.queues[node])
+                tec = self.tec.get(node, 0)
+                if tec:
+                    self.tec[node] = tec - 1
+            self.stats.frames += 1
+            per_id = self.stats.per_id
+            per_id[frame.arbitration_id] = per_id.get(frame.arbitration_id, 0) + 1
+            self._deliver(t_ns, frame)
+        if self.babbles or any(self.queues.values()):
+            self._request_arbitration(t_ns)

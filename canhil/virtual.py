@@ -1,0 +1,165 @@
+"""Virtual-time runtime: a discrete-event scheduler in integer nanoseconds.
+
+Events at the same instant run in a fixed order: frames finishing on the bus
+are delivered first, then delayed frames enter their queues, then node tasks
+(in the order the nodes and their tasks were declared), then the bus
+arbitrates among everything that is pending. Nothing depends on the wall
+clock, dictionaries' hash order or the process, so the same nodes, faults and
+seed give the same log, byte for byte.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from canhil.buslog import BusLog
+from canhil.faults import FaultPlan
+from canhil.node import NS_PER_S, Frame, Node, Task
+from canhil.simbus import SimBus
+
+EV_END = SimBus.EV_END
+EV_TASK = 1
+EV_ENQUEUE = SimBus.EV_ENQUEUE
+EV_ARBITRATE = SimBus.EV_ARBITRATE
+
+FrameListener = Callable[[int, Frame], None]
+
+
+class _Port:
+    __slots__ = ("_runtime",)
+
+    def __init__(self, runtime: VirtualRuntime) -> None:
+        self._runtime = runtime
+
+    def send(self, frame: Frame) -> None:
+        rt = self._runtime
+        rt.bus.submit(rt.now_ns, frame)
+
+
+@dataclass
+class FrameRecorder:
+    """Keeps every frame of a run in memory: ``(t_ns, frame)`` pairs."""
+
+    frames: list[tuple[int, Frame]] = field(default_factory=list)
+
+    def __call__(self, t_ns: int, frame: Frame) -> None:
+        self.frames.append((t_ns, frame))
+
+
+class VirtualRuntime:
+    """Runs nodes on a simulated bus in virtual time.
+
+    Parameters
+    ----------
+    nodes
+        The nodes; every frame a node sends reaches all the others.
+    bitrate
+        Bus bit rate in bit/s.
+    faults, seed
+        Fault plan and seed (the only source of randomness on the bus).
+    log
+        Optional path of a log file (format by suffix).
+    listeners
+        Extra callables ``(t_ns, frame)`` called for every frame on the bus.
+    """
+
+    def __init__(
+        self,
+        nodes: Sequence[Node],
+        *,
+        bitrate: int = 500_000,
+        faults: FaultPlan | None = None,
+        seed: int = 0,
+        log: str | Path | None = None,
+        listeners: Iterable[FrameListener] = (),
+    ) -> None:
+        self.nodes = list(nodes)
+        self.now_ns = 0
+        self._heap: list[tuple[int, int, int, object]] = []
+        self._seq = 0
+        self.bus = SimBus(self._schedule, self._deliver, bitrate=bitrate, faults=faults, seed=seed)
+        self.listeners: list[FrameListener] = list(listeners)
+        self.log = BusLog(log) if log is not None else None
+        if self.log is not None:
+            self.listeners.append(self.log.write)
+        self._tasks: list[tuple[Node, Task]] = []
+        port = _Port(self)
+        for node in self.nodes:
+            node.attach(port)
+            for task in node.tasks:
+                if task.period_ns <= 0:
+                    raise ValueError(f"task {task.name}: period must be positive")
+                self._tasks.append((node, task))
+        self._started = False
+        self.events = 0
+
+    def _schedule(self, t_ns: int, kind: int, payload: object) -> None:
+        self._seq += 1
+        heapq.heappush(self._heap, (t_ns, kind, self._seq, payload))
+
+    def _deliver(self, t_ns: int, frame: Frame) -> None:
+        sender = frame.sender
+        for node in self.nodes:
+            if node.name != sender:
+                node.deliver(t_ns, frame)
+        for listener in self.listeners:
+            listener(t_ns, frame)
+
+    def _start(self) -> None:
+        self._started = True
+        for node in self.nodes:
+            node.now_ns = 0
+            node.start(0)
+        for index, (_, task) in enumerate(self._tasks):
+            # tasks use their index as the tie-breaker: declaration order
+            heapq.heappush(self._heap, (task.phase_ns, EV_TASK, -len(self._tasks) + index, index))
+        self.bus.start()
+
+    def run(self, duration_s: float | None = None, *, until_ns: int | None = None) -> None:
+        """Advance virtual time by ``duration_s`` (or to ``until_ns``)."""
+        if not self._started:
+            self._start()
+        if until_ns is None:
+            if duration_s is None:
+                raise ValueError("give duration_s or until_ns")
+            until_ns = self.now_ns + round(duration_s * NS_PER_S)
+        heap = self._heap
+        tasks = self._tasks
+        bus = self.bus
+        pop = heapq.heappop
+        push = heapq.heappush
+        events = 0
+        while heap and heap[0][0] < until_ns:
+            t, kind, seq, payload = pop(heap)
+            self.now_ns = t
+            events += 1
+            if kind == EV_TASK:
+                node, task = tasks[payload]  # type: ignore[index]
+                node.now_ns = t
+                task.run(t)
+                push(heap, (t + task.period_ns, EV_TASK, seq, payload))
+            elif kind == EV_END:
+                bus.on_end(t)
+            elif kind == EV_ARBITRATE:
+                bus.on_arbitrate(t)
+            else:
+                bus.on_enqueue(t, payload)
+        self.now_ns = until_ns
+        self.events += events
+
+    def close(self) -> None:
+        """Stop the nodes and close the log."""
+        for node in self.nodes:
+            node.stop(self.now_ns)
+        if self.log is not None:
+            self.log.close()
+            self.log = None
+
+    def __enter__(self) -> VirtualRuntime:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

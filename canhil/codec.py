@@ -356,7 +356,9 @@ class Reception:
     t_ns: int
     values: dict[str, Any]
     error: str | None
-    """``None`` for a good frame, else ``"dlc"``, ``"crc"``, ``"counter_repeated"`` or ``"counter_skipped"``."""
+    """``None`` for a good frame, else ``"dlc"``, ``"crc"`` or ``"counter_repeated"``."""
+    lost: int = 0
+    """Frames lost before this one, from a skipped counter (the frame itself is good)."""
 
     @property
     def ok(self) -> bool:
@@ -366,9 +368,11 @@ class Reception:
 class RxMonitor:
     """Receive-side E2E and timeout state of one message.
 
-    A frame is *good* when its DLC and CRC are right and its counter is the
-    previous one plus one (the first frame, and the first after a timeout,
-    only resynchronise the counter). The message is *valid* at time ``t``
+    A frame is *good* when its DLC and CRC are right and its counter is new.
+    A repeated counter (stale data) makes the frame bad; a skipped counter
+    is counted as an error (frames were lost) but the frame's values are
+    used, as AUTOSAR's "OK, some lost". The first frame, and the first after
+    a timeout, only resynchronise the counter. The message is *valid* at time ``t``
     when at least ``recovery_frames`` consecutive good frames have arrived
     since the last bad one and the last good frame is no older than
     ``TIMEOUT_CYCLES`` cycle times.
@@ -406,6 +410,7 @@ class RxMonitor:
         self.frames += 1
         self._note_timeout(t_ns)
         error = codec.check(data)
+        lost = 0
         values: dict[str, Any] = {}
         if error is None:
             values = codec.decode(data)
@@ -418,7 +423,10 @@ class RxMonitor:
                     if delta == 0:
                         error = "counter_repeated"
                     elif delta != 1:
-                        error = "counter_skipped"
+                        # frames were lost but this one is intact and new
+                        # (AUTOSAR's "OK, some lost"): counted, values used
+                        self.errors["counter_skipped"] += 1
+                        lost = delta - 1
                 self.last_counter = counter
         self.last_rx_ns = t_ns
         if error is None:
@@ -429,10 +437,10 @@ class RxMonitor:
         else:
             self.errors[error] += 1
             self.good_streak = 0
-        return Reception(codec.name, t_ns, values, error)
+        return Reception(codec.name, t_ns, values, error, lost)
 
     def _note_timeout(self, t_ns: int) -> None:
-        if not self._timed_out and self.is_timed_out(t_ns):
+        if not self._timed_out and self.last_good_ns is not None and self.is_timed_out(t_ns):
             self._timed_out = True
             self.timeouts += 1
             self.good_streak = 0

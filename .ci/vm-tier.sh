@@ -1,0 +1,103 @@
+#!/usr/bin/env bash
+# The socketcan test tier, run for real.
+#
+# Where the host can create vcan0 itself, the tier runs here directly. Otherwise
+# it boots Debian's kernel in a small QEMU VM (virtme-ng, software emulation:
+# --disable-kvm) that shares this file system, brings up vcan0 inside and runs
+# the tier there against the checkout in the current directory. The exit status
+# is the tier's (124 if the time limit is hit); the elapsed seconds are printed.
+#
+# Usage: .ci/vm-tier.sh [extra pytest args...]      (from the checkout's root)
+# Environment:
+#   VENV            virtualenv with the project's dependencies (default .venv)
+#   TIER_TIMEOUT    time limit of the whole tier in seconds (default 1200)
+#   VM_MEMORY       guest memory (default 1G); VM_CPUS guest CPUs (default 2)
+#   VIRTME_NG_SPEC  pip requirement for virtme-ng (default virtme-ng==1.42)
+set -euo pipefail
+
+# The test tier itself: change it here. Run from the checkout with the venv's bin first on PATH.
+TIER_CMD="${TIER_CMD:-python -m pytest -m socketcan -rs -p no:cacheprovider tests hil_tests}"
+
+CHECKOUT="$PWD"
+VENV="$(cd "${VENV:-.venv}" && pwd)"
+TIER_TIMEOUT="${TIER_TIMEOUT:-1200}"
+VM_MEMORY="${VM_MEMORY:-1G}"
+VM_CPUS="${VM_CPUS:-2}"
+VIRTME_NG_SPEC="${VIRTME_NG_SPEC:-virtme-ng==1.42}"
+DEB_PACKAGES=(qemu-system-x86 linux-image-amd64 can-utils busybox-static)
+
+# Tell the tests that skipping for want of vcan0 is a failure here, not a pass.
+export CANHIL_REQUIRE_SOCKETCAN=1
+
+log() { printf 'vm-tier: %s\n' "$*" >&2; }
+SUDO=""
+if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+
+start=$(date +%s)
+finish() {
+    local rc=$?
+    log "socketcan tier ($1) took $(( $(date +%s) - start )) s, exit status $rc"
+    exit "$rc"
+}
+
+# (a) The host has SocketCAN: run the tier right here.
+if $SUDO "$VENV/bin/python" -c "from tools.vcan import vcan_up; vcan_up('vcan0')" 2>/dev/null; then
+    log "host has SocketCAN (vcan0 is up): running the tier directly"
+    trap 'finish host' EXIT
+    PATH="$VENV/bin:$PATH" timeout --kill-after=30 "$TIER_TIMEOUT" bash -c "$TIER_CMD \"\$@\"" tier "$@"
+    exit $?
+fi
+
+# (b) No SocketCAN here: boot a VM.
+log "host has no SocketCAN: running the tier in a virtme-ng VM (software emulation)"
+missing=()
+for pkg in "${DEB_PACKAGES[@]}"; do
+    dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
+done
+if [ "${#missing[@]}" -gt 0 ]; then
+    log "installing ${missing[*]}"
+    if ! compgen -G "/var/lib/apt/lists/*_Packages" >/dev/null; then
+        $SUDO apt-get update -qq
+    fi
+    if ! $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null; then
+        log "install failed; refreshing package lists and retrying"
+        $SUDO apt-get update -qq
+        $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
+    fi
+fi
+if [ ! -x "$VENV/bin/vng" ]; then
+    log "installing $VIRTME_NG_SPEC into $VENV"
+    "$VENV/bin/python" -m pip install -q "$VIRTME_NG_SPEC"
+fi
+
+# The newest installed Debian kernel that has its modules (the host's own may be absent).
+KERNEL=""
+for image in $(ls -1 /boot/vmlinuz-* 2>/dev/null | sort -V -r); do
+    if [ -d "/lib/modules/${image#/boot/vmlinuz-}/kernel" ]; then KERNEL="$image"; break; fi
+done
+if [ -z "$KERNEL" ]; then log "no kernel image with modules in /boot"; exit 1; fi
+
+# Inside the guest only PATH, HOME, PWD and TERM come from virtme: set the rest here.
+# /tmp inside is a throw-away overlay over the host's /tmp; the checkout is shared read-write.
+INNER="set -e
+export PATH='$VENV/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin'
+export VIRTUAL_ENV='$VENV' CANHIL_REQUIRE_SOCKETCAN=1 PYTHONUNBUFFERED=1 LANG=C.UTF-8 HOME=/tmp
+cd '$CHECKOUT'
+modprobe vcan
+ip link add dev vcan0 type vcan
+ip link set dev vcan0 mtu 16
+ip link set dev vcan0 up
+echo \"vm-tier: guest up after \$(cut -d' ' -f1 /proc/uptime) s (\$(uname -r), \$(nproc) CPUs)\" >&2
+$TIER_CMD ${*:+$(printf '%q ' "$@")}"
+
+trap 'finish VM' EXIT
+# qemu opens /proc/self/fd/1 and /proc/self/fd/2 with O_TRUNC: a stdout or stderr
+# redirected to a file would be truncated and overwritten. Hence the pipe through cat.
+set +e
+PATH="$VENV/bin:$PATH" timeout --kill-after=30 "$TIER_TIMEOUT" \
+    vng --disable-kvm --run "$KERNEL" --memory "$VM_MEMORY" --cpus "$VM_CPUS" \
+        --rwdir "$CHECKOUT" --cwd "$CHECKOUT" --exec "$INNER" 2>&1 </dev/null | cat
+rc=${PIPESTATUS[0]}
+set -e
+if [ "$rc" -eq 124 ]; then log "time limit of $TIER_TIMEOUT s hit"; fi
+exit "$rc"

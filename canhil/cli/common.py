@@ -1,0 +1,59 @@
+"""Options shared by several subcommands."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import can
+
+from canhil.buses import open_bus
+from canhil.errors import UserError
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--interface``, ``--channel``, ``--bitrate`` and ``--bus-option``, as python-can's tools."""
+    group = parser.add_argument_group("bus (python-can)")
+    group.add_argument("-i", "--interface", help="python-can interface (socketcan, udp_multicast, virtual, pcan, ...); "
+                       "default: python-can's configuration, else socketcan:vcan0 if it exists, else udp_multicast")
+    group.add_argument("-c", "--channel", help="interface channel (vcan0, a multicast group, ...)")
+    group.add_argument("-b", "--bitrate", type=int, default=None,
+                       help="bit rate in bit/s (hardware interfaces; default 500000)")
+    group.add_argument("--bus-option", action="append", default=[], metavar="KEY=VALUE",
+                       help="extra keyword argument for can.Bus (repeatable)")
+
+
+def _parse_value(text: str) -> Any:
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    if text.lower() in ("true", "false"):
+        return text.lower() == "true"
+    return text
+
+
+def bus_from_args(args: argparse.Namespace) -> can.BusABC:
+    """Open the bus the options name."""
+    extra = {}
+    for item in args.bus_option:
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise UserError(f"--bus-option {item!r}: expected KEY=VALUE")
+        extra[key] = _parse_value(value)
+    return open_bus(args.interface, args.channel, args.bitrate, **extra)
+
+
+def parse_params(items: list[str]) -> dict[str, float]:
+    """``--param name=value`` pairs as a dict of floats."""
+    out: dict[str, float] = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise UserError(f"--param {item!r}: expected name=value")
+        try:
+            out[key.strip()] = float(value)
+        except ValueError:
+            raise UserError(f"--param {item!r}: {value!r} is not a number") from None
+    return out

@@ -1,0 +1,219 @@
+"""Real-time runtime: the same nodes on a python-can bus, on the monotonic clock.
+
+Tasks run at absolute deadlines ``start + phase + k·period`` (no drift: a late
+activation does not shift the next one), waiting in ``bus.recv`` until the
+next deadline so frames are handled as they arrive. The lateness of every
+activation is measured. Several nodes may share one process: frames between
+them are delivered locally as well as sent on the bus, and the echo of a
+frame this process sent (``udp_multicast`` loops its own frames back) is
+dropped by identifier, since on a CAN network one node sends each id.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import signal
+import time
+from array import array
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import numpy as np
+
+from canhil.buslog import BusLog
+from canhil.buslog import to_message as _to_message
+from canhil.node import Frame, Node, Task
+
+PR_SET_TIMERSLACK = 29
+MAX_LATENESS_SAMPLES = 2_000_000
+
+
+def reduce_timer_slack(ns: int = 1000) -> bool:
+    """Ask Linux for a small timer slack so ``select`` timeouts wake up on time."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        return int(libc.prctl(PR_SET_TIMERSLACK, ns, 0, 0, 0)) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+@dataclass
+class LatenessSummary:
+    """Lateness of a task's activations, in microseconds."""
+
+    task: str
+    count: int
+    p50_us: float
+    p99_us: float
+    max_us: float
+    overruns: int
+
+    def as_dict(self) -> dict[str, float | int | str]:
+        return dict(self.__dict__)
+
+
+class _Port:
+    def __init__(self, runtime: RealtimeRuntime, node: Node) -> None:
+        self.runtime = runtime
+        self.node = node
+
+    def send(self, frame: Frame) -> None:
+        self.runtime._send(frame, self.node)
+
+
+class RealtimeRuntime:
+    """Runs nodes in real time on a python-can bus.
+
+    Parameters
+    ----------
+    nodes
+        The nodes of this process.
+    bus
+        An open python-can bus (see :func:`canhil.buses.open_bus`).
+    log
+        Optional log file of every frame sent and received (format by suffix).
+    spin_us
+        Busy-wait this long before each deadline instead of sleeping (0: never).
+        Trades CPU for lateness.
+    """
+
+    def __init__(
+        self, nodes: Sequence[Node], bus: can.BusABC, *, log: str | Path | None = None,
+        spin_us: float = 0.0,
+    ) -> None:
+        self.nodes = list(nodes)
+        self.bus = bus
+        self.log = BusLog(log, epoch=0.0) if log is not None else None
+        self.spin_ns = int(spin_us * 1000)
+        self._tasks: list[tuple[Node, Task]] = [(n, t) for n in self.nodes for t in n.tasks]
+        self._lateness = [array("q") for _ in self._tasks]
+        self._overruns = [0] * len(self._tasks)
+        self._own_ids: set[tuple[int, bool]] = set()
+        self._stop = False
+        self.t0_ns = 0
+        self.wall0 = 0.0
+        self.tx_errors = 0
+        self.rx_frames = 0
+        self.tx_frames = 0
+        self.cpu_s = 0.0
+        self.wall_s = 0.0
+        for node in self.nodes:
+            node.attach(_Port(self, node))
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns() - self.t0_ns
+
+    def stop(self, *_: object) -> None:
+        """Ask the loop to end (safe from a signal handler)."""
+        self._stop = True
+
+    def _send(self, frame: Frame, sender: Node) -> None:
+        t = self.now_ns()
+        self._own_ids.add((frame.arbitration_id, frame.is_extended))
+        for node in self.nodes:
+            if node is not sender:
+                node.deliver(t, frame)
+        msg = _to_message(self.wall0 + t * 1e-9, frame)
+        try:
+            self.bus.send(msg)
+            self.tx_frames += 1
+        except can.CanError:
+            self.tx_errors += 1
+            return
+        if self.log is not None:
+            self.log.write_message(msg)
+
+    def _receive(self, msg: can.Message) -> None:
+        key = (msg.arbitration_id, msg.is_extended_id)
+        if key in self._own_ids:
+            return
+        t = self.now_ns()
+        self.rx_frames += 1
+        frame = Frame(msg.arbitration_id, bytes(msg.data), msg.is_extended_id,
+                      msg.is_remote_frame, msg.is_error_frame, "")
+        if self.log is not None:
+            self.log.write_message(_to_message(self.wall0 + t * 1e-9, frame))
+        for node in self.nodes:
+            node.deliver(t, frame)
+
+    def run(self, duration_s: float | None = None, *, handle_signals: bool = True) -> None:
+        """Run until ``duration_s`` elapsed, :meth:`stop` is called, or SIGINT/SIGTERM."""
+        reduce_timer_slack()
+        if handle_signals:
+            old_int = signal.signal(signal.SIGINT, self.stop)
+            old_term = signal.signal(signal.SIGTERM, self.stop)
+        cpu0 = time.process_time()
+        self.t0_ns = time.monotonic_ns()
+        self.wall0 = time.time()
+        end_ns = None if duration_s is None else round(duration_s * 1e9)
+        deadlines = [task.phase_ns for _, task in self._tasks]
+        for node in self.nodes:
+            node.now_ns = 0
+            node.start(0)
+        recv = self.bus.recv
+        spin = self.spin_ns
+        try:
+            while not self._stop:
+                now = self.now_ns()
+                if end_ns is not None and now >= end_ns:
+                    break
+                if deadlines:
+                    i = min(range(len(deadlines)), key=deadlines.__getitem__)
+                    due = deadlines[i]
+                else:
+                    i, due = -1, (end_ns if end_ns is not None else now + 100_000_000)
+                if i >= 0 and due <= now:
+                    node, task = self._tasks[i]
+                    samples = self._lateness[i]
+                    if len(samples) < MAX_LATENESS_SAMPLES:
+                        samples.append(now - due)
+                    node.now_ns = now
+                    task.run(now)
+                    nxt = due + task.period_ns
+                    after = self.now_ns()
+                    if nxt <= after:
+                        skipped = (after - nxt) // task.period_ns + 1
+                        self._overruns[i] += skipped
+                        nxt += skipped * task.period_ns
+                    deadlines[i] = nxt
+                    continue
+                wait = due - now
+                if end_ns is not None:
+                    wait = min(wait, end_ns - now)
+                if spin and wait <= spin:
+                    msg = recv(0.0)
+                else:
+                    msg = recv(max(wait - spin, 0) * 1e-9)
+                while msg is not None:
+                    self._receive(msg)
+                    msg = recv(0.0)
+        finally:
+            if handle_signals:
+                signal.signal(signal.SIGINT, old_int)
+                signal.signal(signal.SIGTERM, old_term)
+            self.wall_s = self.now_ns() * 1e-9
+            self.cpu_s = time.process_time() - cpu0
+            for node in self.nodes:
+                node.stop(self.now_ns())
+
+    def lateness(self) -> list[LatenessSummary]:
+        """Per task: lateness percentiles of its activations."""
+        out = []
+        for (_, task), samples, overruns in zip(self._tasks, self._lateness, self._overruns,
+                                                  strict=True):
+            arr = np.frombuffer(samples, dtype=np.int64) / 1000.0 if len(samples) else np.zeros(1)
+            out.append(LatenessSummary(
+                task.name, len(samples), float(np.percentile(arr, 50)),
+                float(np.percentile(arr, 99)), float(arr.max()), overruns,
+            ))
+        return out
+
+    def close(self) -> None:
+        """Close the log and shut the bus down."""
+        if self.log is not None:
+            self.log.close()
+            self.log = None
+        self.bus.shutdown()

@@ -1,0 +1,245 @@
+"""The simulated bus and the virtual-time runtime: timing, arbitration, faults, determinism."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import can
+import pytest
+
+from canhil.codec import Network
+from canhil.faults import (
+    Babble,
+    BusOff,
+    Corrupt,
+    Drop,
+    ErrorFrames,
+    FaultPlan,
+    Silence,
+    Window,
+    parse_faults,
+)
+from canhil.frames import frame_length_bits
+from canhil.node import Frame, Node
+from canhil.virtual import FrameRecorder, VirtualRuntime
+
+BIT_NS = 2000  # at 500 kbit/s
+
+
+class Burst(Node):
+    """Sends one raw frame at t = 0 (and optionally more later)."""
+
+    def __init__(self, network: Network, name: str, frames: list[Frame]) -> None:
+        super().__init__(network, name)
+        self.frames = frames
+        self.every(1.0, self._fire)
+        self.received: list[tuple[int, int]] = []
+        self.on_any(lambda t, f: self.received.append((t, f.arbitration_id)))
+
+    def _fire(self, t_ns: int) -> None:
+        if t_ns == 0:
+            for f in self.frames:
+                assert self._port is not None
+                self._port.send(f)
+
+
+def test_three_nodes_at_once_arbitrate_by_id(network: Network) -> None:
+    a = Burst(network, "A", [Frame(0x300, bytes(8), sender="A")])
+    b = Burst(network, "B", [Frame(0x100, b"\x55" * 8, sender="B")])
+    c = Burst(network, "C", [Frame(0x200, b"\xff" * 8, sender="C")])
+    rec = FrameRecorder()
+    rt = VirtualRuntime([a, b, c], listeners=[rec])
+    rt.run(0.01)
+    ids = [f.arbitration_id for _, f in rec.frames]
+    assert ids == [0x100, 0x200, 0x300]
+    lengths = [frame_length_bits(f.arbitration_id, f.data) for _, f in rec.frames]
+    t = [t for t, _ in rec.frames]
+    # first frame ends after its length minus intermission; each next one a full length later
+    assert t[0] == (lengths[0] - 3) * BIT_NS
+    assert t[1] - t[0] == lengths[1] * BIT_NS
+    assert t[2] - t[1] == lengths[2] * BIT_NS
+    # delivery to every other node, not the sender
+    assert [i for _, i in a.received] == [0x100, 0x200]
+    assert [i for _, i in b.received] == [0x200, 0x300]
+    assert [i for _, i in c.received] == [0x100, 0x300]
+
+
+def test_one_node_queue_sends_its_lowest_id_first(network: Network) -> None:
+    a = Burst(network, "A", [Frame(0x300, bytes(8), sender="A"), Frame(0x010, bytes(8), sender="A")])
+    rec = FrameRecorder()
+    VirtualRuntime([a, Burst(network, "B", [])], listeners=[rec]).run(0.01)
+    assert [f.arbitration_id for _, f in rec.frames] == [0x010, 0x300]
+
+
+def test_standard_beats_extended_with_the_same_base_id(network: Network) -> None:
+    a = Burst(network, "A", [Frame(0x123 << 18, bytes(8), is_extended=True, sender="A")])
+    b = Burst(network, "B", [Frame(0x123, bytes(8), sender="B")])
+    rec = FrameRecorder()
+    VirtualRuntime([a, b], listeners=[rec]).run(0.01)
+    assert [f.is_extended for _, f in rec.frames] == [False, True]
+
+
+class Talker(Node):
+    def __init__(self, network: Network) -> None:
+        super().__init__(network, "PLANT")
+        self.k = 0
+        self.transmit("ETC_Sensor", self._sensor)
+
+    def _sensor(self, t_ns: int) -> dict[str, float]:
+        self.k += 1
+        return {"ThrottlePosition": (self.k * 0.37) % 90, "ThrottleSensor2": 2.0, "MotorCurrent": 0.1}
+
+
+class Listener(Node):
+    def __init__(self, network: Network) -> None:
+        super().__init__(network, "ECU")
+        self.monitor = self.on("ETC_Sensor")
+        self.validity: list[tuple[int, bool]] = []
+        self.every(0.001, lambda t: self.validity.append((t, self.valid("ETC_Sensor", t))), phase_s=0.0005)
+
+
+def _run(network: Network, path: Path, faults: FaultPlan | None, seed: int, seconds: float = 0.5) -> bytes:
+    with VirtualRuntime([Talker(network), Listener(network)], faults=faults, seed=seed, log=path) as rt:
+        rt.run(seconds)
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
+def test_same_seed_same_log_bytes(network: Network, tmp_path: Path, suffix: str) -> None:
+    plan = parse_faults("drop:id=ETC_Sensor,p=0.2;corrupt:id=ETC_Sensor,p=0.05", network)
+    one = _run(network, tmp_path / f"a{suffix}", plan, seed=11)
+    two = _run(network, tmp_path / f"b{suffix}", plan, seed=11)
+    other = _run(network, tmp_path / f"c{suffix}", plan, seed=12)
+    assert hashlib.sha256(one).digest() == hashlib.sha256(two).digest()
+    assert one != other
+
+
+def test_logs_read_back_with_python_can_and_cantools(network: Network, tmp_path: Path) -> None:
+    for suffix in (".blf", ".asc", ".log"):
+        path = tmp_path / f"x{suffix}"
+        _run(network, path, None, 0, 0.05)
+        frames = list(can.LogReader(str(path)))
+        assert len(frames) == 50
+        # ASC stores times relative to its header date (python-can reads them relative)
+        epoch = 0.0 if suffix == ".asc" else 1767225600.0
+        assert frames[0].timestamp == pytest.approx(epoch, abs=0.01)
+        periods = [b.timestamp - a.timestamp for a, b in zip(frames, frames[1:], strict=False)]
+        # end-of-frame times move with each frame's stuffing (a few bits of 2 us)
+        assert all(abs(p - 0.001) < 60e-6 for p in periods)
+        assert sum(periods) / len(periods) == pytest.approx(0.001, abs=2e-6)
+        decoded = network.db.decode_message(frames[-1].arbitration_id, frames[-1].data)
+        assert decoded["ThrottlePosition"] == pytest.approx((50 * 0.37) % 90, abs=0.005)
+
+
+def test_silenced_sender_times_out_after_three_cycles_and_recovers(network: Network) -> None:
+    ms = 1_000_000
+    plan = FaultPlan([Silence("PLANT", Window(100 * ms, 200 * ms))])
+    listener = Listener(network)
+    VirtualRuntime([Talker(network), listener], faults=plan).run(0.3)
+    invalid = [t for t, ok in listener.validity if not ok and t > 10 * ms]
+    # last frame before the silence ends at ~99.2 ms; invalid from 3 cycles later
+    assert invalid[0] == pytest.approx(102.5 * ms, abs=0.6 * ms)
+    # frames resume at 200 ms; valid again after the second good frame (201.2 ms)
+    assert invalid[-1] == pytest.approx(200.5 * ms, abs=0.1 * ms)
+    assert all(ok for t, ok in listener.validity if t > 201.3 * ms)
+    assert listener.monitor.timeouts == 1
+
+
+def test_drop_window_and_corruption_are_caught_by_e2e(network: Network) -> None:
+    ms = 1_000_000
+    plan = FaultPlan([
+        Drop(frozenset({0x100}), 1.0, Window(50 * ms, 51 * ms)),
+        Corrupt(frozenset({0x100}), 1.0, 1, Window(80 * ms, 85 * ms)),
+    ])
+    listener = Listener(network)
+    rt = VirtualRuntime([Talker(network), listener], faults=plan)
+    rt.run(0.2)
+    assert rt.bus.stats.dropped == 1
+    assert rt.bus.stats.corrupted == 5
+    # one lost frame: the next counter skips one value
+    assert listener.monitor.errors["counter_skipped"] == 1
+    # five corrupted frames: five CRC errors, and 6 ms without a good frame is a
+    # timeout, after which the counter resynchronises instead of counting a skip
+    assert listener.monitor.errors["crc"] == 5
+    assert listener.monitor.timeouts == 1
+    assert listener.monitor.frames == 199
+
+
+def test_babbling_node_starves_lower_priority_traffic(network: Network) -> None:
+    ms = 1_000_000
+    plan = FaultPlan([Babble(0x001, bytes(8), Window(50 * ms, 60 * ms))])
+    listener = Listener(network)
+    rec = FrameRecorder()
+    rt = VirtualRuntime([Talker(network), listener], faults=plan, listeners=[rec])
+    rt.run(0.1)
+    during = [f.arbitration_id for t, f in rec.frames if 51 * ms < t < 60 * ms]
+    assert set(during) == {0x001}
+    assert rt.bus.stats.babbled == pytest.approx(10 * ms / (frame_length_bits(1, bytes(8)) * BIT_NS), abs=1)
+    assert listener.monitor.timeouts == 1  # 10 ms without ETC_Sensor
+
+
+def test_error_frames_retransmit_and_lead_to_bus_off(network: Network) -> None:
+    ms = 1_000_000
+    plan = FaultPlan([ErrorFrames(frozenset({0x100}), 1.0, Window(10 * ms, 12 * ms))])
+    rec = FrameRecorder()
+    rt = VirtualRuntime([Talker(network), Listener(network)], faults=plan, listeners=[rec], seed=5)
+    rt.run(0.05)
+    errors = [t for t, f in rec.frames if f.is_error]
+    # every attempt in the window fails and is retried at once: TEC grows by 8
+    # each time; the node would be bus-off after 32 (TEC > 255)
+    assert rt.bus.stats.error_frames == len(errors) >= 8
+    assert rt.bus.stats.busoff_events == 0
+    assert min(errors) >= 10 * ms and max(errors) < 12.3 * ms
+    assert rt.bus.tec["PLANT"] == 8 * len(errors) - len([t for t, f in rec.frames
+                                                          if not f.is_error and t > 12 * ms])
+    # the frame was retransmitted when the window closed: no ETC_Sensor lost
+    assert rt.bus.stats.per_id[0x100] == 50
+
+
+def test_persistent_errors_take_the_transmitter_bus_off(network: Network) -> None:
+    ms = 1_000_000
+    plan = FaultPlan([ErrorFrames(frozenset({0x100}), 1.0, Window(10 * ms, 30 * ms))])
+    rec = FrameRecorder()
+    rt = VirtualRuntime([Talker(network), Listener(network)], faults=plan, listeners=[rec], seed=5)
+    rt.run(0.05)
+    errors = [t for t, f in rec.frames if f.is_error]
+    assert rt.bus.stats.busoff_events >= 1
+    assert len(errors) >= 32
+    # bus-off lasts 128 * 11 bits = 2.816 ms: frames queued in that time are lost
+    data_times = [t for t, f in rec.frames if not f.is_error and f.arbitration_id == 0x100]
+    gap = max(b - a for a, b in zip(data_times, data_times[1:], strict=False))
+    assert gap > 3 * ms
+
+
+def test_bus_off_fault_silences_a_node_for_its_recovery_time(network: Network) -> None:
+    ms = 1_000_000
+    plan = FaultPlan([BusOff("PLANT", 20 * ms, 5 * ms)])
+    rec = FrameRecorder()
+    rt = VirtualRuntime([Talker(network), Listener(network)], faults=plan, listeners=[rec])
+    rt.run(0.05)
+    times = [t for t, f in rec.frames]
+    assert not [t for t in times if 20 * ms < t < 25 * ms]
+    assert rt.bus.stats.lost_busoff == 5
+
+
+def test_bus_load_matches_frame_lengths(network: Network) -> None:
+    rec = FrameRecorder()
+    rt = VirtualRuntime([Talker(network), Listener(network)], listeners=[rec])
+    rt.run(1.0)
+    bits = sum(frame_length_bits(f.arbitration_id, f.data) for _, f in rec.frames)
+    assert rt.bus.stats.busy_bits == bits
+    assert 0.2 < bits / 500_000 < 0.27  # one 8-byte frame per ms: ~25 % load
+
+
+def test_fault_spec_errors_are_clear(network: Network) -> None:
+    from canhil.errors import FaultSpecError
+
+    with pytest.raises(FaultSpecError, match="unknown fault 'explode'"):
+        parse_faults("explode:p=1")
+    with pytest.raises(FaultSpecError, match="'NoSuchMsg' is neither"):
+        parse_faults("drop:id=NoSuchMsg", network)
+    with pytest.raises(FaultSpecError, match="p=2.0 not in"):
+        parse_faults("drop:p=2")
+    plan = parse_faults("drop:id=0x100|ETC_Cmd,p=0.5,start=1,end=2; silence:node=ECU", network)
+    assert plan.faults[0] == Drop(frozenset({0x100, 0x080}), 0.5, Window(10**9, 2 * 10**9))

@@ -34,10 +34,11 @@ def default_interface() -> tuple[str, str]:
 def resolve(interface: str | None, channel: str | None) -> tuple[str, str | None]:
     """Fill in interface and channel from python-can's configuration or the defaults."""
     if interface is None:
+        config: dict[str, Any] = {}
         try:
-            config = can.util.load_config()
+            config = dict(can.util.load_config())
         except Exception:  # a malformed can.ini: fall back to the defaults
-            config = {}
+            pass
         interface = config.get("interface")
         if channel is None:
             channel = config.get("channel")

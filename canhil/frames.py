@@ -184,79 +184,88 @@ def _stuff_table() -> tuple[tuple[int, int], ...]:
 _STUFF_TABLE = _stuff_table()
 
 
-def _fast_length(value: int, nbits: int) -> int:
-    """Stuffed length of the SOF..CRC region given as an ``nbits``-bit integer before CRC."""
-    # CRC-15, leading odd bits bitwise, then whole bytes via the table
+def _stuff7_table() -> tuple[tuple[int, int], ...]:
+    """Like the stuffing table, for a 7-bit chunk (the low bits of the CRC)."""
+    out: list[tuple[int, int]] = []
+    for state in range(16):
+        run_bit, run = state >> 3, state & 7
+        for chunk in range(128):
+            rb, rn, stuffed = run_bit, run, 0
+            for i in range(7):
+                bit = (chunk >> (6 - i)) & 1
+                if bit == rb:
+                    rn += 1
+                else:
+                    rb, rn = bit, 1
+                if rn == 5:
+                    stuffed += 1
+                    rb, rn = 1 - bit, 1
+            out.append(((rb << 3) | rn, stuffed))
+    return tuple(out)
+
+
+_STUFF7_TABLE = _stuff7_table()
+_IDLE_STATE = 0b1000  # a recessive idle bus before SOF: run of zero length
+
+
+def _header_state(arbitration_id: int, is_extended: bool, is_remote: bool, dlc: int) -> tuple[int, int, int, int]:
+    """CRC-15 and stuffing state after SOF..DLC: (crc, stuff state, stuff bits, bit count)."""
+    rtr = 1 if is_remote else 0
+    if is_extended:
+        bits = [0] + _bits(arbitration_id >> 18, 11) + [1, 1] + _bits(arbitration_id & 0x3FFFF, 18)
+        bits += [rtr, 0, 0]
+    else:
+        bits = [0] + _bits(arbitration_id, 11) + [rtr, 0, 0]
+    bits += _bits(dlc, 4)
     crc = 0
-    lead = nbits % 8
-    for i in range(lead):
-        bit = (value >> (nbits - 1 - i)) & 1
+    rb, rn, stuffed = 1, 0, 0
+    for bit in bits:
         nxt = bit ^ ((crc >> 14) & 1)
         crc = (crc << 1) & 0x7FFF
         if nxt:
             crc ^= _CRC15_POLY
-    table = _CRC15_TABLE
-    for shift in range(nbits - lead - 8, -1, -8):
-        byte = (value >> shift) & 0xFF
-        crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ byte) & 0xFF]
-    full = (value << 15) | crc
-    total = nbits + 15
-    # stuffing: process from MSB in bytes; pad the tail by replaying its bits
-    state = 0b1000 | 0  # sentinel: run of zero length (a recessive idle bus before SOF)
-    stuffed = 0
-    stuff = _STUFF_TABLE
-    nbytes, rem = divmod(total, 8)
-    for k in range(nbytes):
-        byte = (full >> (total - 8 * (k + 1))) & 0xFF
-        state, s = stuff[(state << 8) | byte]
-        stuffed += s
-    if rem:
-        rb, rn = state >> 3, state & 7
-        for i in range(rem):
-            bit = (full >> (rem - 1 - i)) & 1
-            if bit == rb:
-                rn += 1
-            else:
-                rb, rn = bit, 1
-            if rn == 5:
-                stuffed += 1
-                rb, rn = 1 - bit, 1
-    return total + stuffed
+        if bit == rb:
+            rn += 1
+        else:
+            rb, rn = bit, 1
+        if rn == 5:
+            stuffed += 1
+            rb, rn = 1 - bit, 1
+    return crc, (rb << 3) | rn, stuffed, len(bits)
 
 
-_LENGTH_CACHE: dict[tuple[int, bool, bool, int, bytes], int] = {}
-_LENGTH_CACHE_MAX = 1 << 16
+_HEADER_CACHE: dict[tuple[int, bool, bool, int], tuple[int, int, int, int]] = {}
+_FIXED_BITS = 15 + TAIL_BITS + INTERMISSION_BITS
 
 
 def frame_length_fast(
     arbitration_id: int, data: bytes, is_extended: bool = False, is_remote: bool = False,
     dlc: int | None = None,
 ) -> int:
-    """Same value as :func:`frame_length_bits` (with intermission), computed with tables."""
+    """Same value as :func:`frame_length_bits` (with intermission), computed with tables.
+
+    The CRC and stuffing state after the header is cached per identifier and
+    DLC; the data bytes and the CRC then take one table step per byte.
+    """
     if dlc is None:
         dlc = len(data)
-    key = (arbitration_id, is_extended, is_remote, dlc, data)
-    hit = _LENGTH_CACHE.get(key)
-    if hit is not None:
-        return hit
-    n_data = 0 if is_remote else min(dlc, 8)
-    rtr = 1 if is_remote else 0
-    if is_extended:
-        value = arbitration_id >> 18  # SOF (0) then 11 base bits
-        value = (value << 2) | 0b11  # SRR, IDE
-        value = (value << 18) | (arbitration_id & 0x3FFFF)
-        value = (value << 3) | (rtr << 2)
-        nbits = 1 + 11 + 2 + 18 + 3
-    else:
-        value = (arbitration_id << 3) | (rtr << 2)
-        nbits = 1 + 11 + 3
-    value = (value << 4) | dlc
-    nbits += 4
-    if n_data:
-        value = (value << (8 * n_data)) | int.from_bytes(data[:n_data], "big")
-        nbits += 8 * n_data
-    length = _fast_length(value, nbits) + TAIL_BITS + INTERMISSION_BITS
-    if len(_LENGTH_CACHE) >= _LENGTH_CACHE_MAX:
-        _LENGTH_CACHE.clear()
-    _LENGTH_CACHE[key] = length
-    return length
+    key = (arbitration_id, is_extended, is_remote, dlc)
+    head = _HEADER_CACHE.get(key)
+    if head is None:
+        if len(_HEADER_CACHE) > 1 << 16:
+            _HEADER_CACHE.clear()
+        head = _HEADER_CACHE[key] = _header_state(arbitration_id, is_extended, is_remote, dlc)
+    crc, state, stuffed, nbits = head
+    if not is_remote:
+        n = dlc if dlc < 8 else 8
+        crc_table = _CRC15_TABLE
+        stuff = _STUFF_TABLE
+        for byte in data[:n] if len(data) != n else data:
+            crc = ((crc << 8) & 0x7FFF) ^ crc_table[((crc >> 7) ^ byte) & 0xFF]
+            state, s = stuff[(state << 8) | byte]
+            stuffed += s
+        nbits += 8 * n
+    state, s = _STUFF_TABLE[(state << 8) | (crc >> 7)]
+    stuffed += s
+    stuffed += _STUFF7_TABLE[(state << 7) | (crc & 0x7F)][1]
+    return nbits + stuffed + _FIXED_BITS

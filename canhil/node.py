@@ -88,6 +88,7 @@ class Node:
         self.tasks: list[Task] = []
         self.handlers: dict[str, list[Handler]] = {}
         self.inputs: dict[str, RxMonitor] = {}
+        self._inputs_by_id: dict[tuple[int, bool], RxMonitor] = {}
         self.raw_handlers: list[Callable[[int, Frame], None]] = []
         self._counters: dict[str, int] = {}
         self._port: Port | None = None
@@ -133,6 +134,7 @@ class Node:
             timeout_ns = None if timeout_s is None else seconds_to_ns(timeout_s)
             monitor = RxMonitor(codec, timeout_ns=timeout_ns, recovery_frames=recovery_frames)
             self.inputs[message] = monitor
+            self._inputs_by_id[(codec.frame_id, codec.is_extended)] = monitor
         if handler is not None:
             self.handlers.setdefault(message, []).append(handler)
         return monitor
@@ -153,22 +155,29 @@ class Node:
     def stop(self, t_ns: int) -> None:
         """Hook called once at the end of a run."""
 
+    def wants(self, arbitration_id: int, is_extended: bool = False) -> bool:
+        """Whether frames with this id reach the node (a monitor or a raw handler takes them).
+
+        Runtimes may cache the answer: declare receptions before the run starts.
+        """
+        return bool(self.raw_handlers) or (arbitration_id, is_extended) in self._inputs_by_id
+
     def deliver(self, t_ns: int, frame: Frame) -> None:
         """Hand a received frame to the node (runtime side)."""
         self.now_ns = t_ns
-        for raw in self.raw_handlers:
-            raw(t_ns, frame)
+        if self.raw_handlers:
+            for raw in self.raw_handlers:
+                raw(t_ns, frame)
         if frame.is_error or frame.is_remote:
             return
-        codec = self.network.lookup(frame.arbitration_id, frame.is_extended)
-        if codec is None:
-            return
-        monitor = self.inputs.get(codec.name)
+        monitor = self._inputs_by_id.get((frame.arbitration_id, frame.is_extended))
         if monitor is None:
             return
         reception = monitor.receive(t_ns, frame.data)
-        for handler in self.handlers.get(codec.name, ()):
-            handler(t_ns, reception)
+        handlers = self.handlers.get(monitor.codec.name)
+        if handlers:
+            for handler in handlers:
+                handler(t_ns, reception)
 
     # -- helpers for node logic ---------------------------------------------
 

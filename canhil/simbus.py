@@ -34,12 +34,16 @@ BUSOFF_RECOVERY_BITS = 128 * 11
 TEC_BUSOFF = 255
 
 
-def arbitration_key(frame: Frame) -> tuple[int, int, int, int, int]:
-    """Sort key of the arbitration field: a smaller key wins (dominant 0 bits)."""
+def arbitration_key(frame: Frame) -> int:
+    """Sort key of the arbitration field: a smaller key wins (dominant 0 bits).
+
+    The bits in wire order: 11 base id bits, RTR (standard) or SRR (extended,
+    recessive), IDE, 18 extension bits, RTR (extended).
+    """
     i = frame.arbitration_id
     if frame.is_extended:
-        return (i >> 18, 1, 1, i & 0x3FFFF, 1 if frame.is_remote else 0)
-    return (i, 1 if frame.is_remote else 0, 0, 0, 0)
+        return (i >> 18) << 21 | 1 << 20 | 1 << 19 | (i & 0x3FFFF) << 1 | (1 if frame.is_remote else 0)
+    return i << 21 | (1 << 20 if frame.is_remote else 0)
 
 
 @dataclass
@@ -59,7 +63,7 @@ class BusStats:
     per_id: dict[int, int] = field(default_factory=dict)
 
 
-class SimBus:
+class SimBus:  # noqa: PLR0904
     """The bus model. The runtime calls :meth:`submit` and the event handlers.
 
     Parameters
@@ -91,16 +95,21 @@ class SimBus:
             raise ValueError(f"bitrate must be positive, got {bitrate}")
         self.bitrate = bitrate
         self.bit_ns = 1_000_000_000 / bitrate
+        # exact integer bit time where the bit rate divides 1 s (500k: 2000 ns)
+        self._bit_ns_int = 1_000_000_000 // bitrate if 1_000_000_000 % bitrate == 0 else 0
         self._schedule = schedule
         self._deliver = deliver
         self.rng = random.Random(seed)
-        self.queues: dict[str, list[tuple[tuple[int, int, int, int, int], int, Frame]]] = {}
+        self.queues: dict[str, list[tuple[int, int, Frame]]] = {}
         self._seq = 0
         self.idle_at_ns = 0
         self.busy = False
-        self._arbitration_pending = False
+        self.arbitrate_at = -1
+        """Time of the next arbitration (-1: none); the runtime runs it after every event at that time."""
         self.current: tuple[str, Frame] | None = None
-        self.stats = BusStats()
+        self._stats = BusStats()
+        self._per_id: dict[int, int] = {}
+        self.busy_bits = 0
         self.tec: dict[str, int] = {}
         self.busoff_until: dict[str, int] = {}
         plan = faults or FaultPlan()
@@ -113,6 +122,15 @@ class SimBus:
         self.busoffs: list[BusOff] = plan.of(BusOff)
         self._send_faults = bool(self.drops or self.delays or self.corrupts or self.silences)
 
+    @property
+    def stats(self) -> BusStats:
+        """Counters of the run so far (frames, busy bits, faults applied)."""
+        st = self._stats
+        st.per_id = dict(sorted(self._per_id.items()))
+        st.frames = sum(self._per_id.values())
+        st.busy_bits = self.busy_bits
+        return st
+
     def start(self) -> None:
         """Schedule the time-driven faults (babble windows, bus-off)."""
         for b in self.babbles:
@@ -121,23 +139,28 @@ class SimBus:
             self._schedule(bo.at_ns, self.EV_ENQUEUE, bo)
 
     def _ns(self, bits: int) -> int:
+        if self._bit_ns_int:
+            return bits * self._bit_ns_int
         return round(bits * self.bit_ns)
 
     # -- transmit side --------------------------------------------------------
 
     def submit(self, t_ns: int, frame: Frame) -> None:
         """A node hands a frame to its CAN controller at ``t_ns``."""
+        if not self._send_faults:
+            self._enqueue(t_ns, frame)
+            return
         if self._send_faults:
             ident = frame.arbitration_id
             for s in self.silences:
                 if s.node == frame.sender and s.window.active(t_ns):
-                    self.stats.silenced += 1
+                    self._stats.silenced += 1
                     return
             for d in self.drops:
                 if d.window.active(t_ns) and (d.ids is None or ident in d.ids) and (
                     d.probability >= 1.0 or self.rng.random() < d.probability
                 ):
-                    self.stats.dropped += 1
+                    self._stats.dropped += 1
                     return
             for c in self.corrupts:
                 if c.window.active(t_ns) and (c.ids is None or ident in c.ids) and (
@@ -149,34 +172,47 @@ class SimBus:
                         data[bit // 8] ^= 1 << (bit % 8)
                     frame = Frame(frame.arbitration_id, bytes(data), frame.is_extended,
                                   frame.is_remote, False, frame.sender)
-                    self.stats.corrupted += 1
+                    self._stats.corrupted += 1
             for dl in self.delays:
                 if dl.window.active(t_ns) and (dl.ids is None or ident in dl.ids) and (
                     dl.probability >= 1.0 or self.rng.random() < dl.probability
                 ):
-                    self.stats.delayed += 1
+                    self._stats.delayed += 1
                     self._schedule(t_ns + dl.delay_ns, self.EV_ENQUEUE, frame)
                     return
         self._enqueue(t_ns, frame)
 
     def _enqueue(self, t_ns: int, frame: Frame) -> None:
-        until = self.busoff_until.get(frame.sender)
-        if until is not None:
-            if t_ns < until:
-                self.stats.lost_busoff += 1
-                return
-            del self.busoff_until[frame.sender]
+        if self.busoff_until:
+            until = self.busoff_until.get(frame.sender)
+            if until is not None:
+                if t_ns < until:
+                    self._stats.lost_busoff += 1
+                    return
+                del self.busoff_until[frame.sender]
         queue = self.queues.get(frame.sender)
         if queue is None:
             queue = self.queues[frame.sender] = []
         self._seq += 1
-        heapq.heappush(queue, (arbitration_key(frame), self._seq, frame))
-        self._request_arbitration(t_ns)
+        i = frame.arbitration_id
+        if frame.is_extended or frame.is_remote:
+            key = arbitration_key(frame)
+        else:
+            key = i << 21
+        heapq.heappush(queue, (key, self._seq, frame))
+        if not self.busy and self.arbitrate_at < 0:
+            idle = self.idle_at_ns
+            self.arbitrate_at = t_ns if t_ns > idle else idle
 
     def _request_arbitration(self, t_ns: int) -> None:
-        if not self.busy and not self._arbitration_pending:
-            self._arbitration_pending = True
-            self._schedule(max(t_ns, self.idle_at_ns), self.EV_ARBITRATE, None)
+        if not self.busy:
+            at = max(t_ns, self.idle_at_ns)
+            if self.arbitrate_at < 0 or at < self.arbitrate_at:
+                self.arbitrate_at = at
+
+    def on_wake(self, t_ns: int) -> None:
+        """A time-driven fault (a babble window) starts: arbitrate if the bus is free."""
+        self._request_arbitration(t_ns)
 
     # -- event handlers -------------------------------------------------------
 
@@ -189,28 +225,27 @@ class SimBus:
     def _go_busoff(self, t_ns: int, node: str, recovery_ns: int | None) -> None:
         duration = recovery_ns if recovery_ns is not None else self._ns(BUSOFF_RECOVERY_BITS)
         self.busoff_until[node] = t_ns + duration
-        self.stats.busoff_events += 1
+        self._stats.busoff_events += 1
         self.tec[node] = 0
         queue = self.queues.get(node)
         if queue:
-            self.stats.lost_busoff += len(queue)
+            self._stats.lost_busoff += len(queue)
             queue.clear()
 
     def on_arbitrate(self, t_ns: int) -> None:
         if self.busy:
-            # e.g. a babble window opened while a frame is on the bus: the
-            # end-of-frame handler arbitrates again
             return
-        self._arbitration_pending = False
         if t_ns < self.idle_at_ns:
             self._request_arbitration(t_ns)
             return
         best_key = None
         best_node = ""
         for node, queue in self.queues.items():
-            if queue and (best_key is None or queue[0][0] < best_key):
-                best_key = queue[0][0]
-                best_node = node
+            if queue:
+                key = queue[0][0]
+                if best_key is None or key < best_key:
+                    best_key = key
+                    best_node = node
         frame: Frame | None = None
         if self.babbles:
             for b in self.babbles:
@@ -234,9 +269,14 @@ class SimBus:
                     return
         self.busy = True
         self.current = (best_node, frame)
-        end = t_ns + self._ns(bits - INTERMISSION_BITS)
-        self.idle_at_ns = t_ns + self._ns(bits)
-        self.stats.busy_bits += bits
+        bit_ns = self._bit_ns_int
+        if bit_ns:
+            end = t_ns + (bits - INTERMISSION_BITS) * bit_ns
+            self.idle_at_ns = t_ns + bits * bit_ns
+        else:
+            end = t_ns + self._ns(bits - INTERMISSION_BITS)
+            self.idle_at_ns = t_ns + self._ns(bits)
+        self.busy_bits += bits
         self._schedule(end, self.EV_END, None)
 
     def _error_frame(self, t_ns: int, node: str, frame: Frame, bits: int) -> None:
@@ -247,8 +287,8 @@ class SimBus:
         self.busy = True
         self.current = (node, Frame(frame.arbitration_id, b"", frame.is_extended, False, True, node))
         self.idle_at_ns = t_ns + self._ns(occupied)
-        self.stats.busy_bits += occupied
-        self.stats.error_frames += 1
+        self.busy_bits += occupied
+        self._stats.error_frames += 1
         tec = self.tec.get(node, 0) + 8
         self.tec[node] = tec
         self._schedule(t_ns + self._ns(at_bit + ERROR_FRAME_BITS), self.EV_END, None)
@@ -271,15 +311,19 @@ class SimBus:
                 self._busoff_after = ""
         else:
             if node == "BABBLER":
-                self.stats.babbled += 1
+                self._stats.babbled += 1
             else:
                 heapq.heappop(self.queues[node])
                 tec = self.tec.get(node, 0)
                 if tec:
                     self.tec[node] = tec - 1
-            self.stats.frames += 1
-            per_id = self.stats.per_id
+            per_id = self._per_id
             per_id[frame.arbitration_id] = per_id.get(frame.arbitration_id, 0) + 1
             self._deliver(t_ns, frame)
-        if self.babbles or any(self.queues.values()):
+        if self.babbles:
             self._request_arbitration(t_ns)
+            return
+        for queue in self.queues.values():
+            if queue:
+                self.arbitrate_at = self.idle_at_ns
+                return

@@ -95,16 +95,24 @@ class VirtualRuntime:
                 self._tasks.append((node, task))
         self._started = False
         self.events = 0
+        self._receivers: dict[tuple[int, str], list[Node]] = {}
 
     def _schedule(self, t_ns: int, kind: int, payload: object) -> None:
         self._seq += 1
         heapq.heappush(self._heap, (t_ns, kind, self._seq, payload))
 
+    def _bind_schedule(self) -> Callable[[int, int, object], None]:
+        return self._schedule
+
     def _deliver(self, t_ns: int, frame: Frame) -> None:
-        sender = frame.sender
-        for node in self.nodes:
-            if node.name != sender:
-                node.deliver(t_ns, frame)
+        key = (frame.arbitration_id, frame.sender)
+        receivers = self._receivers.get(key)
+        if receivers is None:
+            receivers = self._receivers[key] = [
+                n for n in self.nodes if n.name != frame.sender and n.wants(frame.arbitration_id, frame.is_extended)
+            ]
+        for node in receivers:
+            node.deliver(t_ns, frame)
         for listener in self.listeners:
             listener(t_ns, frame)
 
@@ -132,19 +140,30 @@ class VirtualRuntime:
         pop = heapq.heappop
         push = heapq.heappush
         events = 0
-        while heap and heap[0][0] < until_ns:
+        while True:
+            arb = bus.arbitrate_at
+            if arb >= 0 and (not heap or heap[0][0] > arb):
+                # every event at this instant has run: the bus arbitrates
+                if arb >= until_ns:
+                    break
+                bus.arbitrate_at = -1
+                self.now_ns = arb
+                bus.on_arbitrate(arb)
+                continue
+            if not heap or heap[0][0] >= until_ns:
+                break
             t, kind, seq, payload = pop(heap)
             self.now_ns = t
             events += 1
             if kind == EV_TASK:
-                node, task = tasks[payload]  # type: ignore[index]
+                node, task = tasks[payload]  # type: ignore[call-overload]
                 node.now_ns = t
                 task.run(t)
                 push(heap, (t + task.period_ns, EV_TASK, seq, payload))
             elif kind == EV_END:
                 bus.on_end(t)
             elif kind == EV_ARBITRATE:
-                bus.on_arbitrate(t)
+                bus.on_wake(t)
             else:
                 bus.on_enqueue(t, payload)
         self.now_ns = until_ns

@@ -258,7 +258,9 @@ class SimBus:  # noqa: PLR0904
         if best_key is None:
             return
         if frame is None:
-            frame = self.queues[best_node][0][2]
+            # the winner leaves its queue: a frame queued during this
+            # transmission must not take its place when it ends
+            frame = heapq.heappop(self.queues[best_node])[2]
         bits = frame_length_fast(frame.arbitration_id, frame.data, frame.is_extended, frame.is_remote)
         if self.errors and best_node != "BABBLER":
             for e in self.errors:
@@ -266,6 +268,9 @@ class SimBus:  # noqa: PLR0904
                     e.probability >= 1.0 or self.rng.random() < e.probability
                 ):
                     self._error_frame(t_ns, best_node, frame, bits)
+                    # retransmitted: back at the head of its queue
+                    self._seq += 1
+                    heapq.heappush(self.queues[best_node], (best_key, -self._seq, frame))
                     return
         self.busy = True
         self.current = (best_node, frame)
@@ -313,7 +318,6 @@ class SimBus:  # noqa: PLR0904
             if node == "BABBLER":
                 self._stats.babbled += 1
             else:
-                heapq.heappop(self.queues[node])
                 tec = self.tec.get(node, 0)
                 if tec:
                     self.tec[node] = tec - 1

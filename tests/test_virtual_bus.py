@@ -243,3 +243,27 @@ def test_fault_spec_errors_are_clear(network: Network) -> None:
         parse_faults("drop:p=2")
     plan = parse_faults("drop:id=0x100|ETC_Cmd,p=0.5,start=1,end=2; silence:node=ECU", network)
     assert plan.faults[0] == Drop(frozenset({0x100, 0x080}), 0.5, Window(10**9, 2 * 10**9))
+
+
+class LateQueuer(Node):
+    """Queues a high-id frame, then a low-id one while the first is on the bus."""
+
+    def __init__(self, network: Network) -> None:
+        super().__init__(network, "A")
+        self.every(1.0, self._first)
+        self.every(1.0, self._second, phase_s=100e-6)
+
+    def _first(self, t_ns: int) -> None:
+        assert self._port is not None
+        self._port.send(Frame(0x300, bytes(8), sender="A"))
+
+    def _second(self, t_ns: int) -> None:
+        assert self._port is not None
+        self._port.send(Frame(0x010, bytes(8), sender="A"))
+
+
+def test_frame_on_the_bus_is_committed_when_a_higher_priority_one_is_queued(network: Network) -> None:
+    rec = FrameRecorder()
+    VirtualRuntime([LateQueuer(network), Burst(network, "B", [])], listeners=[rec]).run(0.01)
+    # 0x300 started at t = 0 and ends after ~250 us; 0x010 queued at 100 us waits for it
+    assert [f.arbitration_id for _, f in rec.frames] == [0x300, 0x010]

@@ -1,0 +1,165 @@
+"""HIL scenarios: what they are, how they run, how they are judged.
+
+A :class:`Scenario` builds its nodes (plant, ECU, tester) for a
+:class:`RunConfig`, runs for a duration under a fault plan, and is judged
+from its bus log by ``judge(log_path, config)``, which returns numbered
+:class:`Verdict` objects and extra metrics. A scenario may run several
+controllers: the first is the one under test, the others are baselines
+reported beside it. Scenarios register themselves in :data:`REGISTRY`
+(``hil_tests`` defines them).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from canhil.codec import Network
+from canhil.errors import UserError
+from canhil.faults import FaultPlan, parse_faults
+from canhil.node import Node
+from canhil.virtual import VirtualRuntime
+
+Comparison = Literal["<=", ">=", "<", ">"]
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """One judged number: ``measured comparison limit``."""
+
+    name: str
+    measured: float
+    comparison: Comparison
+    limit: float
+    unit: str = ""
+
+    @property
+    def passed(self) -> bool:
+        m, lim = self.measured, self.limit
+        if m != m:  # NaN never passes
+            return False
+        return {"<=": m <= lim, ">=": m >= lim, "<": m < lim, ">": m > lim}[self.comparison]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "measured": self.measured, "comparison": self.comparison,
+                "limit": self.limit, "unit": self.unit, "passed": self.passed}
+
+    def __str__(self) -> str:
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{self.name} = {self.measured:.4g}{unit} ({self.comparison} {self.limit:.4g})"
+
+
+@dataclass
+class RunConfig:
+    """Everything a run may vary."""
+
+    seed: int = 0
+    controller: str | None = None
+    params: dict[str, float] = field(default_factory=dict)
+    bitrate: int = 500_000
+    faults: FaultPlan = field(default_factory=FaultPlan)
+    network: Network | None = None
+    realtime: bool = False
+
+    def net(self) -> Network:
+        if self.network is None:
+            from canhil.codec import default_network
+
+            self.network = default_network()
+        return self.network
+
+
+@dataclass
+class RunResult:
+    """Outcome of one scenario with one controller."""
+
+    scenario: str
+    controller: str
+    verdicts: list[Verdict]
+    metrics: dict[str, float]
+    log_path: Path
+    sim_s: float
+    wall_s: float
+    plots: list[Path] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return all(v.passed for v in self.verdicts)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "scenario": self.scenario, "controller": self.controller, "passed": self.passed,
+            "verdicts": [v.as_dict() for v in self.verdicts], "metrics": self.metrics,
+            "log": str(self.log_path), "sim_s": self.sim_s, "wall_s": self.wall_s,
+            "speed_factor": self.sim_s / self.wall_s if self.wall_s > 0 else None,
+            "plots": [str(p) for p in self.plots],
+        }
+
+
+Judge = Callable[[Path, RunConfig], tuple[list[Verdict], dict[str, float]]]
+Builder = Callable[[RunConfig], list[Node]]
+Plotter = Callable[[Path, RunConfig, Path], list[Path]]
+
+
+@dataclass
+class Scenario:
+    """A HIL test case."""
+
+    name: str
+    description: str
+    duration_s: float
+    build: Builder
+    judge: Judge
+    controllers: tuple[str, ...] = ("default",)
+    """The controller under test first, then its baselines."""
+    faults: str = ""
+    """Default fault specification (see :func:`canhil.faults.parse_faults`)."""
+    plot: Plotter | None = None
+    baseline_verdicts: bool = False
+    """Whether baselines must pass their verdicts too (usually they are only reported)."""
+
+    def run(self, config: RunConfig, out_dir: Path, *, log_name: str = "log.blf") -> RunResult:
+        """Run once in virtual time, write the log under ``out_dir`` and judge it."""
+        out_dir.mkdir(parents=True, exist_ok=True)
+        network = config.net()
+        plan = parse_faults(self.faults, network).extend(config.faults) if self.faults else config.faults
+        log_path = out_dir / log_name
+        nodes = self.build(config)
+        t0 = time.perf_counter()
+        with VirtualRuntime(nodes, bitrate=config.bitrate, faults=plan, seed=config.seed, log=log_path) as rt:
+            rt.run(self.duration_s)
+        wall = time.perf_counter() - t0
+        verdicts, metrics = self.judge(log_path, config)
+        plots = self.plot(log_path, config, out_dir) if self.plot is not None else []
+        return RunResult(self.name, config.controller or self.controllers[0], verdicts, metrics,
+                         log_path, self.duration_s, wall, plots)
+
+
+REGISTRY: dict[str, Scenario] = {}
+
+
+def register(scenario: Scenario) -> Scenario:
+    if scenario.name in REGISTRY:
+        raise ValueError(f"scenario {scenario.name} registered twice")
+    REGISTRY[scenario.name] = scenario
+    return scenario
+
+
+def load_scenarios() -> dict[str, Scenario]:
+    """Import ``hil_tests`` (which registers its scenarios) and return the registry."""
+    import hil_tests.scenarios  # noqa: F401
+
+    return REGISTRY
+
+
+def select(names: Sequence[str]) -> list[Scenario]:
+    registry = load_scenarios()
+    if not names:
+        return list(registry.values())
+    unknown = [n for n in names if n not in registry]
+    if unknown:
+        raise UserError(f"unknown scenario {', '.join(unknown)}; `canhil scenarios` lists them")
+    return [registry[n] for n in names]

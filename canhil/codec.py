@@ -309,11 +309,12 @@ class Network:
         if not self.path.is_file():
             raise DbcError(f"{self.path}: no such DBC file")
         try:
-            self.db = cantools.database.load_file(str(self.path), strict=True)
+            db = cantools.database.load_file(str(self.path), strict=True)
         except Exception as exc:  # cantools raises several types for a bad file
             raise DbcError(f"{self.path}: cannot load DBC: {exc}") from exc
-        if not isinstance(self.db, cantools.database.can.Database):
+        if not isinstance(db, cantools.database.can.Database):
             raise DbcError(f"{self.path}: not a CAN database")
+        self.db: cantools.database.can.Database = db
         self.messages: dict[str, MessageCodec] = {}
         self.by_id: dict[tuple[int, bool], MessageCodec] = {}
         for m in self.db.messages:

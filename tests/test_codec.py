@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import Any
 
 import pytest
 from hypothesis import given, settings
@@ -53,7 +55,7 @@ def test_round_trip_quantization_and_cantools(case: tuple[str, dict[str, float]]
     decoded = codec.decode(data)
     for f in codec.signal_fields:
         assert abs(decoded[f.name] - values[f.name]) <= f.scale / 2 + 1e-9 * max(1.0, abs(values[f.name]))
-    reference = NETWORK.db.decode_message(codec.frame_id, data, decode_choices=False)
+    reference: Any = NETWORK.db.decode_message(codec.frame_id, data, decode_choices=False)
     assert reference["Counter"] == counter
     for key, value in decoded.items():
         assert value == reference[key], key
@@ -87,7 +89,7 @@ def test_value_table_labels(network: Network) -> None:
         codec.encode({"Valve": "OPEN"})
 
 
-def test_missing_and_bad_dbc(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_missing_and_bad_dbc(tmp_path: Path) -> None:
     with pytest.raises(DbcError, match="no such DBC file"):
         Network(tmp_path / "nope.dbc")
     bad = tmp_path / "bad.dbc"

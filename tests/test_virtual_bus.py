@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -128,7 +129,7 @@ def test_logs_read_back_with_python_can_and_cantools(network: Network, tmp_path:
         # end-of-frame times move with each frame's stuffing (a few bits of 2 us)
         assert all(abs(p - 0.001) < 60e-6 for p in periods)
         assert sum(periods) / len(periods) == pytest.approx(0.001, abs=2e-6)
-        decoded = network.db.decode_message(frames[-1].arbitration_id, frames[-1].data)
+        decoded: Any = network.db.decode_message(frames[-1].arbitration_id, bytes(frames[-1].data))
         assert decoded["ThrottlePosition"] == pytest.approx((50 * 0.37) % 90, abs=0.005)
 
 

@@ -76,7 +76,7 @@ class ProbeReceiver(Node):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from canhil.cli.common import add_bus_arguments, bus_from_args
+    from canhil.cli.common import add_bus_arguments, add_realtime_arguments, bus_from_args
     from canhil.realtime import RealtimeRuntime
 
     parser = argparse.ArgumentParser(prog="python -m canhil.probe")
@@ -84,8 +84,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--message", action="append", required=True)
     parser.add_argument("--period", type=float, default=None, help="override the DBC cycle (s)")
     parser.add_argument("--duration", type=float, default=2.0)
-    parser.add_argument("--spin-us", type=float, default=0.0)
     add_bus_arguments(parser)
+    add_realtime_arguments(parser)
     args = parser.parse_args(argv)
     network = Network()
     node: Node
@@ -93,14 +93,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         node = ProbeSender(network, args.message, period_s=args.period)
     else:
         node = ProbeReceiver(network, args.message)
-    runtime = RealtimeRuntime([node], bus_from_args(args), spin_us=args.spin_us)
+    runtime = RealtimeRuntime([node], bus_from_args(args), spin_us=args.spin_us, priority=args.rt_priority)
     try:
         runtime.run(args.duration)
     finally:
         runtime.close()
     report: dict[str, object] = {
         "role": args.role, "cpu_s": runtime.cpu_s, "wall_s": runtime.wall_s,
-        "lateness": [s.as_dict() for s in runtime.lateness()],
+        "lateness": [s.as_dict() for s in runtime.lateness()], "warnings": runtime.warnings,
     }
     if isinstance(node, ProbeReceiver):
         report["arrivals"] = node.summary()

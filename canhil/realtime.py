@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import os
 import signal
 import time
 from array import array
@@ -29,6 +30,15 @@ from canhil.node import Frame, Node, Task
 
 PR_SET_TIMERSLACK = 29
 MAX_LATENESS_SAMPLES = 2_000_000
+
+
+def set_realtime_priority(priority: int) -> str | None:
+    """Run this process under ``SCHED_FIFO`` at ``priority`` (1..99); returns an error text or None."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError, ValueError) as exc:
+        return f"cannot set SCHED_FIFO priority {priority}: {exc}"
+    return None
 
 
 def reduce_timer_slack(ns: int = 1000) -> bool:
@@ -78,12 +88,17 @@ class RealtimeRuntime:
     spin_us
         Busy-wait this long before each deadline instead of sleeping (0: never).
         Trades CPU for lateness.
+    priority
+        ``SCHED_FIFO`` priority for the run (needs root or ``CAP_SYS_NICE``);
+        ``None`` keeps the normal scheduler. A refusal is kept in ``warnings``.
     """
 
     def __init__(
         self, nodes: Sequence[Node], bus: can.BusABC, *, log: str | Path | None = None,
-        spin_us: float = 0.0,
+        spin_us: float = 0.0, priority: int | None = None,
     ) -> None:
+        self.priority = priority
+        self.warnings: list[str] = []
         self.nodes = list(nodes)
         self.bus = bus
         self.log = BusLog(log, epoch=0.0) if log is not None else None
@@ -142,6 +157,10 @@ class RealtimeRuntime:
     def run(self, duration_s: float | None = None, *, handle_signals: bool = True) -> None:
         """Run until ``duration_s`` elapsed, :meth:`stop` is called, or SIGINT/SIGTERM."""
         reduce_timer_slack()
+        if self.priority is not None:
+            problem = set_realtime_priority(self.priority)
+            if problem:
+                self.warnings.append(problem)
         if handle_signals:
             old_int = signal.signal(signal.SIGINT, self.stop)
             old_term = signal.signal(signal.SIGTERM, self.stop)

@@ -527,6 +527,7 @@ def decode_log(
     log: str | Path, db: Any, sink: Sink, problems: Problems, *,
     messages: Sequence[str] | None = None, signals: Sequence[str] | None = None,
     choices: bool = False, chunk_frames: int = DEFAULT_CHUNK_FRAMES, progress: bool | None = None,
+    fmt: str | None = None,
 ) -> DecodeResult:
     """Decode ``log`` with ``db`` into ``sink``; problems go to ``problems``.
 
@@ -539,7 +540,8 @@ def decode_log(
     name = str(log)
     try:
         with progress_bar(log, progress) as update:
-            for chunk in read_log(log, problems, chunk_frames=chunk_frames, progress=update):
+            for chunk in read_log(log, problems, chunk_frames=chunk_frames, progress=update,
+                                  fmt=fmt):
                 blocks = decoder.decode(chunk, problems, name)
                 sink.write(blocks, chunk)
     except BaseException:
@@ -547,11 +549,6 @@ def decode_log(
         raise
     sink.close()
     return DecodeResult(decoder.counts.frames, decoder.counts.decoded, dict(decoder.counts.per_message))
-
-
-def print_summary(result: DecodeResult, problems: Problems, stream: TextIO, output: str | None) -> None:
-    where = f" into {output}" if output else ""
-    print(f"decoded {result.decoded} of {result.frames} frames{where}", file=stream)
 
 
 __all__ = [

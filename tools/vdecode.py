@@ -254,6 +254,8 @@ class MessagePlan:
         if message._codecs is None:
             message.refresh()
         self.tree = self._node(message._codecs, by_name)
+        top = {s.name for s in self.tree.signals}
+        self.multiplexed_names: set[str] = {s.name for s in self.all_signals} - top
         self.multiplexed = message.is_multiplexed()
         self._words = self.length <= 8
 

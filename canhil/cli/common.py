@@ -23,6 +23,15 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                        help="extra keyword argument for can.Bus (repeatable)")
 
 
+def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--rt-priority`` and ``--spin-us`` for the real-time runtime."""
+    group = parser.add_argument_group("real-time scheduling")
+    group.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                       help="run under SCHED_FIFO priority N (needs root or CAP_SYS_NICE)")
+    group.add_argument("--spin-us", type=float, default=0.0, metavar="US",
+                       help="busy-wait the last US microseconds before each deadline (less lateness, more CPU)")
+
+
 def _parse_value(text: str) -> Any:
     for conv in (int, float):
         try:

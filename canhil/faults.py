@@ -21,10 +21,12 @@ names, e.g. ``drop:id=ETC_Sensor,p=0.05;silence:node=ECU,start=1,end=1.5``.
 
 from __future__ import annotations
 
+import random
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from canhil.errors import FaultSpecError
+from canhil.node import Frame
 
 if TYPE_CHECKING:
     from canhil.codec import Network
@@ -111,6 +113,56 @@ class FaultPlan:
 
     def extend(self, other: FaultPlan) -> FaultPlan:
         return FaultPlan(self.faults + other.faults)
+
+    def send_side(self) -> list[Fault]:
+        """The faults that act where a node hands a frame to its controller."""
+        return [f for f in self.faults if isinstance(f, Drop | Delay | Corrupt | Silence)]
+
+
+class SendFaults:
+    """Applies the send-side faults (silence, drop, corrupt, delay) to frames, in that order.
+
+    Shared by the simulated bus and the real-time runtime, so a fault
+    specification means the same under both clocks.
+    """
+
+    def __init__(self, plan: FaultPlan, rng: random.Random) -> None:
+        self.rng = rng
+        self.silences: list[Silence] = plan.of(Silence)
+        self.drops: list[Drop] = plan.of(Drop)
+        self.corrupts: list[Corrupt] = plan.of(Corrupt)
+        self.delays: list[Delay] = plan.of(Delay)
+        self.dropped = self.delayed = self.corrupted = self.silenced = 0
+
+    def _hits(self, fault: Drop | Corrupt | Delay, t_ns: int, ident: int) -> bool:
+        return fault.window.active(t_ns) and (fault.ids is None or ident in fault.ids) and (
+            fault.probability >= 1.0 or self.rng.random() < fault.probability)
+
+    def apply(self, t_ns: int, frame: Frame) -> tuple[Frame | None, int]:
+        """The frame to send (``None``: lost) and a delay in ns (0: now)."""
+        ident = frame.arbitration_id
+        for s in self.silences:
+            if s.node == frame.sender and s.window.active(t_ns):
+                self.silenced += 1
+                return None, 0
+        for d in self.drops:
+            if self._hits(d, t_ns, ident):
+                self.dropped += 1
+                return None, 0
+        for c in self.corrupts:
+            if frame.data and self._hits(c, t_ns, ident):
+                data = bytearray(frame.data)
+                for _ in range(max(1, c.bits)):
+                    bit = self.rng.randrange(8 * len(data))
+                    data[bit // 8] ^= 1 << (bit % 8)
+                frame = Frame(frame.arbitration_id, bytes(data), frame.is_extended, frame.is_remote, False,
+                              frame.sender)
+                self.corrupted += 1
+        for dl in self.delays:
+            if self._hits(dl, t_ns, ident):
+                self.delayed += 1
+                return frame, dl.delay_ns
+        return frame, 0
 
 
 def _number(text: str, what: str) -> float:

@@ -17,16 +17,7 @@ import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from canhil.faults import (
-    Babble,
-    BusOff,
-    Corrupt,
-    Delay,
-    Drop,
-    ErrorFrames,
-    FaultPlan,
-    Silence,
-)
+from canhil.faults import Babble, BusOff, ErrorFrames, FaultPlan, SendFaults
 from canhil.frames import ERROR_FRAME_BITS, INTERMISSION_BITS, frame_length_fast
 from canhil.node import Frame
 
@@ -113,19 +104,18 @@ class SimBus:  # noqa: PLR0904
         self.tec: dict[str, int] = {}
         self.busoff_until: dict[str, int] = {}
         plan = faults or FaultPlan()
-        self.drops: list[Drop] = plan.of(Drop)
-        self.delays: list[Delay] = plan.of(Delay)
-        self.corrupts: list[Corrupt] = plan.of(Corrupt)
-        self.silences: list[Silence] = plan.of(Silence)
+        self.send_faults: SendFaults | None = SendFaults(plan, self.rng) if plan.send_side() else None
         self.babbles: list[Babble] = plan.of(Babble)
         self.errors: list[ErrorFrames] = plan.of(ErrorFrames)
         self.busoffs: list[BusOff] = plan.of(BusOff)
-        self._send_faults = bool(self.drops or self.delays or self.corrupts or self.silences)
 
     @property
     def stats(self) -> BusStats:
         """Counters of the run so far (frames, busy bits, faults applied)."""
         st = self._stats
+        if self.send_faults is not None:
+            sf = self.send_faults
+            st.dropped, st.delayed, st.corrupted, st.silenced = sf.dropped, sf.delayed, sf.corrupted, sf.silenced
         st.per_id = dict(sorted(self._per_id.items()))
         st.frames = sum(self._per_id.values())
         st.busy_bits = self.busy_bits
@@ -147,39 +137,14 @@ class SimBus:  # noqa: PLR0904
 
     def submit(self, t_ns: int, frame: Frame) -> None:
         """A node hands a frame to its CAN controller at ``t_ns``."""
-        if not self._send_faults:
-            self._enqueue(t_ns, frame)
-            return
-        if self._send_faults:
-            ident = frame.arbitration_id
-            for s in self.silences:
-                if s.node == frame.sender and s.window.active(t_ns):
-                    self._stats.silenced += 1
-                    return
-            for d in self.drops:
-                if d.window.active(t_ns) and (d.ids is None or ident in d.ids) and (
-                    d.probability >= 1.0 or self.rng.random() < d.probability
-                ):
-                    self._stats.dropped += 1
-                    return
-            for c in self.corrupts:
-                if c.window.active(t_ns) and (c.ids is None or ident in c.ids) and (
-                    c.probability >= 1.0 or self.rng.random() < c.probability
-                ) and frame.data:
-                    data = bytearray(frame.data)
-                    for _ in range(max(1, c.bits)):
-                        bit = self.rng.randrange(8 * len(data))
-                        data[bit // 8] ^= 1 << (bit % 8)
-                    frame = Frame(frame.arbitration_id, bytes(data), frame.is_extended,
-                                  frame.is_remote, False, frame.sender)
-                    self._stats.corrupted += 1
-            for dl in self.delays:
-                if dl.window.active(t_ns) and (dl.ids is None or ident in dl.ids) and (
-                    dl.probability >= 1.0 or self.rng.random() < dl.probability
-                ):
-                    self._stats.delayed += 1
-                    self._schedule(t_ns + dl.delay_ns, self.EV_ENQUEUE, frame)
-                    return
+        if self.send_faults is not None:
+            out, delay_ns = self.send_faults.apply(t_ns, frame)
+            if out is None:
+                return
+            if delay_ns:
+                self._schedule(t_ns + delay_ns, self.EV_ENQUEUE, out)
+                return
+            frame = out
         self._enqueue(t_ns, frame)
 
     def _enqueue(self, t_ns: int, frame: Frame) -> None:

@@ -10,7 +10,7 @@ style overrides and names the valid fields when a name is unknown;
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
 from canhil.errors import UserError
@@ -80,3 +80,48 @@ def require(condition: bool, message: str) -> None:
     """Raise :class:`ValueError` with ``message`` unless ``condition`` holds."""
     if not condition:
         raise ValueError(message)
+
+
+def event_time(fn: Callable[[float], tuple[float, float]], t_hi: float, tol: float) -> float:
+    """Time in ``(0, t_hi]`` at which a decreasing event function has just reached 0.
+
+    Parameters
+    ----------
+    fn
+        ``t -> (f(t), f'(t))`` with ``f(0) >= 0`` and ``f(t_hi) < 0`` (an event
+        happened in the interval).
+    t_hi
+        End of the interval (s).
+    tol
+        Width to which the bracket around the root is closed (s).
+
+    Returns
+    -------
+    float
+        The upper end of the final bracket: ``f <= 0`` there, so the event has
+        happened by then, and it is within ``4*tol`` of the root.
+
+    Notes
+    -----
+    Safeguarded Newton iteration: each Newton step aims ``tol`` past the root
+    from whichever side it starts, so the bracket closes from both ends
+    (plain Newton on a convex function approaches from one side only); a
+    step that leaves the bracket is replaced by bisection.
+    """
+    lo, hi = 0.0, t_hi
+    f_lo = fn(0.0)[0]
+    f_hi = fn(t_hi)[0]
+    t = hi * f_lo / (f_lo - f_hi) if f_lo > f_hi else 0.5 * hi
+    for _ in range(200):
+        f, rate = fn(t)
+        if f > 0.0:
+            lo = t
+        else:
+            hi = t
+        if hi - lo <= 4.0 * tol:
+            break
+        nt = -1.0
+        if rate < 0.0:
+            nt = t - f / rate + (tol if f > 0.0 else -tol)
+        t = nt if lo < nt < hi else 0.5 * (lo + hi)
+    return hi

@@ -61,7 +61,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant_emulator._common import parameter, require
+from plant_emulator._common import event_time, parameter, require
 
 DEG = math.pi / 180.0
 NS = 1e-9
@@ -472,33 +472,13 @@ class ElectronicThrottle:
         return float(value.real), float(rate.real)
 
     def _root(self, row: int, target: float, sign: float, t_hi: float) -> float:
-        """A time in ``(0, t_hi]`` at which ``sign*(X[row] - target)`` has just reached 0.
+        """A time in ``(0, t_hi]`` at which ``sign*(X[row] - target)`` has just reached 0."""
 
-        ``sign*(X[row](0) - target) >= 0`` and ``< 0`` at ``t_hi``. Safeguarded
-        Newton iteration that aims just past the root from either side, so the
-        bracket closes to ``ROOT_TOL``; bisection when a step leaves it. The
-        time returned is the bracket's upper end, where the event has happened.
-        """
-        tol = ROOT_TOL
-        lo, hi = 0.0, t_hi
-        f_lo = sign * (self._row_at(row, 0.0)[0] - target)
-        f_hi = sign * (self._row_at(row, t_hi)[0] - target)
-        t = hi * f_lo / (f_lo - f_hi) if f_lo > f_hi else 0.5 * hi
-        for _ in range(100):
+        def fn(t: float) -> tuple[float, float]:
             value, rate = self._row_at(row, t)
-            f = sign * (value - target)
-            if f > 0.0:
-                lo = t
-            else:
-                hi = t
-            if hi - lo <= 4.0 * tol:
-                break
-            fr = sign * rate
-            nt = -1.0
-            if fr < 0.0:
-                nt = t - f / fr + (tol if f > 0.0 else -tol)
-            t = nt if lo < nt < hi else 0.5 * (lo + hi)
-        return hi
+            return sign * (value - target), sign * rate
+
+        return event_time(fn, t_hi, ROOT_TOL)
 
     def _slip_step(self, h: float) -> float:
         flow = self._flow

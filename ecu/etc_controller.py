@@ -1,0 +1,287 @@
+"""Electronic throttle control (§4): multi-layer friction-compensating SMC and a PID baseline.
+
+Both controllers take, once per ECU period, the measured plate angle (deg),
+the measured motor current (A) and the setpoint (deg), and return the motor
+voltage (V, saturated to ±supply). Both get the plate speed from the same
+discrete equivalent-control observer (28)–(34) (:class:`PlateSpeedObserver`)
+on the approximate model (63).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ecu.nominal import DEG, EtcNominal
+from ecu.observers import PlateSpeedObserver, zoh
+
+TWO_OVER_PI = 2.0 / math.pi
+
+
+@dataclass(frozen=True)
+class EtcTiming:
+    """When things happen within one ECU period.
+
+    ``sample_age_s``: age of the sensor sample when the controller runs (the
+    sensor frame's flight plus the ECU's phase after it); ``actuation_delay_s``:
+    from the controller run to the voltage acting at the motor (the command
+    frame's flight). Their sum is the delay the controller predicts across.
+    """
+
+    period_s: float = 1e-3
+    sample_age_s: float = 0.5e-3
+    actuation_delay_s: float = 0.25e-3
+
+    @property
+    def delay_s(self) -> float:
+        return self.sample_age_s + self.actuation_delay_s
+
+
+@dataclass(frozen=True)
+class EtcSmcGains:
+    """Gains of the multi-layer SMC (44)–(47), (65)–(67), in plate radians.
+
+    The first layer's sliding variable is s_w = ė + φ(e): φ(e) = C1·e near the
+    target (the paper's s_w = ė_x + C1·e_x) and, beyond the point where the
+    slopes match, the braking curve sgn(e)·(√(2·a_b·|e|) − a_b/(2·C1)) of a
+    proximate time-optimal servo, so that far from the target the reaching
+    phase is a full-voltage acceleration followed by a braking of at most a_b.
+    """
+
+    c1: float = 110.0
+    """C1, 1/s: decay rate of the error on s_w = 0."""
+    braking: float = 900.0
+    """a_b, rad/s²: the deceleration the surface asks for far from the target."""
+    m1: float = 450.0
+    """M1 of (67)/(45) (β of (46)), rad/s²: larger than the Coulomb level plus model errors."""
+    k_surface: float = 12.0
+    """k of sgn_k(s_w) (§2.4), s/rad: the boundary layer is |s_w| ≲ 1/k."""
+    reach: float = 150.0
+    """q, 1/s: proportional part of the reaching law ṡ_w = −M1·sgn_k(s_w) − q·s_w."""
+    k_friction: float = 8.0
+    """k of sgn_k(ẋ) in the friction term of (66), s/rad."""
+    friction_share: float = 0.7
+    """Fraction of the nominal Coulomb level that (66) cancels (the rest damps)."""
+    k_preload: float = 1.0 / (0.2 * DEG)
+    """k of sgn_k(x − x0) in the preload term of (66), 1/rad."""
+    xi1: float = 0.0
+    xi2: float = 0.0
+    """ξ1, ξ2 of (66): they cancel in (65)–(66) with the w of (67); kept for the paper's form."""
+    current_pole: float = 0.0
+    """Closed-loop pole of the discrete current layer (0: deadbeat s_z,k+1 = 0)."""
+    observer_pole: float = 0.0
+    """Eigenvalue of Φ22 + L·Φ12 of the speed observer (0: deadbeat, exact in 2 samples)."""
+    disturbance_share: float = 1.0
+    """Weight of the O(T²) disturbance estimate (17) in the current layer (0: off)."""
+
+
+class _PlateModel:
+    """What both controllers share: the discretized model (63) and the speed observer."""
+
+    def __init__(self, nominal: EtcNominal, timing: EtcTiming, observer_pole: float) -> None:
+        self.nominal = nominal
+        self.timing = timing
+        t = timing.period_s
+        self.period_s = t
+        self.spring = nominal.spring          # a12·a21
+        self.viscous = nominal.a22
+        self.gain = nominal.plate_gain         # a12·a23
+        self.preload = nominal.preload         # a12·κ
+        self.coulomb = nominal.coulomb         # a12·μ
+        self.x0 = nominal.x0
+        self.x_low = nominal.stop_low_deg * DEG
+        self.x_high = nominal.stop_high_deg * DEG
+        a = np.array([[0.0, 1.0], [self.spring, self.viscous]])
+        phi, gamma = zoh(a, np.array([[0.0], [1.0]]), t)
+        self.observer = PlateSpeedObserver(phi, gamma, observer_pole)
+        self.supply = nominal.supply_v
+        self.resistance = nominal.resistance
+        self.back_emf = nominal.back_emf
+        self.current_limit = nominal.current_limit_a
+        self.decay = math.exp(nominal.a33 * t)
+        self.decay_delay = math.exp(nominal.a33 * timing.delay_s)
+        self.started = False
+        self.position = 0.0
+        self.speed = 0.0
+        self.current = 0.0
+        self.voltage = 0.0
+
+    def observe(self, position: float, current: float) -> float:
+        """Speed estimate at the new sample (plate rad/s) from the observer (28)–(34)."""
+        if not self.started:
+            self.observer.reset(position)
+            self.started = True
+            self.position, self.current, self.speed = position, current, 0.0
+            return 0.0
+        # input of the last period: current averaged over it, preload, Coulomb (Karnopp test)
+        x = self.position
+        mean_current = 0.5 * (self.current + current)
+        dev = self.x0 - x
+        preload = self.preload if dev > 0.0 else -self.preload
+        if -0.001 < dev < 0.001:
+            preload = self.preload * dev * 1000.0
+        drive = self.gain * mean_current + preload - self.spring * self.x0
+        v = self.speed
+        static = drive + self.spring * x + self.viscous * v
+        if -0.05 < v < 0.05 and -self.coulomb < static < self.coulomb:
+            accel_in = -self.spring * x - self.viscous * v  # stuck: total acceleration 0
+        else:
+            ref = v if (v > 0.05 or v < -0.05) else static
+            accel_in = drive - (self.coulomb if ref > 0.0 else -self.coulomb)
+        obs = self.observer
+        obs.propagate(accel_in)
+        speed = obs.correct(position)
+        self.position, self.current, self.speed = position, current, speed
+        return speed
+
+    def reset(self) -> None:
+        self.started = False
+        self.voltage = 0.0
+
+
+class EtcSlidingModeController:
+    """Multi-layer friction-compensating sliding-mode controller (44)–(47), (65)–(67).
+
+    Parameters
+    ----------
+    nominal
+        The approximate model (63) (:class:`~ecu.nominal.EtcNominal`).
+    timing
+        ECU period and the delays between sample, computation and actuation.
+    gains
+        :class:`EtcSmcGains`.
+
+    Notes
+    -----
+    Per period, with the angle x (measured), the speed ẋ (observer (28)–(34))
+    and the current z (measured), all predicted across the known delay to
+    the instant the new voltage acts:
+
+    1. First layer (44)–(46): s_w = ė + φ(e),
+       desired acceleration ẍ_d = ẍ_r − φ'(e)·ė − M1·sgn_k(s_w), which is (66)
+       with w of (67): ë = −ξ1·ė − ξ2·e + w collapses to ṡ_w = −M1·sgn_k(s_w).
+    2. Current that produces it on (64), the friction-compensating z_fl of
+       (65)–(66): z_fl = [ẍ_d − a12·a21·(x − x0) − a22·ẋ + a12·κ·sgn_k(x − x0)
+       + a12·μ·sgn_k(ẋ)]/(a12·a23), clipped to the current limit.
+    3. Second layer (47)/(67), s_z = z − z_fl, **in discrete time**: not
+       u = −M·sgn(s_z), which at 1 ms against L/R = 1 ms would chatter the
+       current by several amperes, but the discrete equivalent control of
+       Utkin–Drakunov: the voltage that makes s_z,k+1 = 0 on the exact ZOH
+       model of ż = a32·ω + a33·z + b·u, corrected by the O(T²) disturbance
+       estimate (17) of that equation, and saturated at ±M = ±supply. Outside
+       the reachable set this *is* −M·sgn(s_z); inside it the current reaches
+       z_fl in one period with an O(T²) error and no switching, so the
+       voltage is smooth and the current ripple is the ZOH's alone.
+    """
+
+    def __init__(self, nominal: EtcNominal | None = None, timing: EtcTiming | None = None,
+                 gains: EtcSmcGains | None = None) -> None:
+        self.nominal = nominal or EtcNominal()
+        self.timing = timing or EtcTiming()
+        self.gains = gains or EtcSmcGains()
+        g = self.gains
+        self.model = _PlateModel(self.nominal, self.timing, g.observer_pole)
+        self.c1 = g.c1
+        self.braking = g.braking
+        self.knee = g.braking / (2.0 * g.c1 * g.c1)
+        self.offset = g.braking / (2.0 * g.c1)
+        self.two_braking = 2.0 * g.braking
+        self.m1 = g.m1
+        self.reach = g.reach
+        self.k_surface = g.k_surface
+        self.k_friction = g.k_friction
+        self.friction = g.friction_share * self.model.coulomb
+        self.k_preload = g.k_preload
+        self.current_pole = g.current_pole
+        self.disturbance_share = g.disturbance_share
+        self.delay = self.timing.delay_s
+        self.setpoint = 0.0
+        self.current_error = 0.0
+        self._predicted_current = 0.0
+        self.surface = 0.0
+        self.current_demand = 0.0
+
+    @property
+    def speed_estimate(self) -> float:
+        """Latest plate speed estimate, rad/s."""
+        return self.model.speed
+
+    def reset(self) -> None:
+        """Forget the state (e.g. after a fallback); the next step re-initializes."""
+        self.model.reset()
+        self.current_error = 0.0
+        self._predicted_current = 0.0
+
+    def step(self, position_deg: float, current_a: float, setpoint_deg: float) -> float:
+        """One period: measured angle (deg), current (A), setpoint (deg) → voltage (V)."""
+        m = self.model
+        x = position_deg * DEG
+        started = m.started
+        v = m.observe(x, current_a)
+        d = self.delay
+        # disturbance of the current equation, (17): measured minus predicted current
+        if started:
+            self.current_error = current_a - self._predicted_current
+        # predict across the delay (the current under the voltage now applied)
+        back_emf = m.back_emf * v
+        r = m.resistance
+        z_now = current_a
+        u_old = m.voltage
+        z_d = (u_old - back_emf) / r + (z_now - (u_old - back_emf) / r) * m.decay_delay
+        accel = (m.gain * z_now + m.spring * (x - m.x0) + m.viscous * v
+                 - (m.preload if x > m.x0 else -m.preload))
+        xp = x + v * d
+        vp = v + accel * d if (v > 0.05 or v < -0.05) else v
+        # first layer: s_w = ė + φ(e)
+        ref = setpoint_deg * DEG
+        if ref < m.x_low:
+            ref = m.x_low
+        elif ref > m.x_high:
+            ref = m.x_high
+        self.setpoint = ref
+        e = xp - ref
+        if e > self.knee:
+            root = math.sqrt(self.two_braking * e)
+            phi = root - self.offset
+            slope = self.braking / root
+        elif e < -self.knee:
+            root = math.sqrt(-self.two_braking * e)
+            phi = self.offset - root
+            slope = self.braking / root
+        else:
+            phi = self.c1 * e
+            slope = self.c1
+        s_w = vp + phi
+        self.surface = s_w
+        accel_d = (-slope * vp - self.m1 * TWO_OVER_PI * math.atan(self.k_surface * s_w)
+                   - self.reach * s_w)
+        # (65)-(66): the current that gives accel_d on the nominal model
+        dev = xp - m.x0
+        z_fl = (accel_d - m.spring * dev - m.viscous * vp
+                + m.preload * TWO_OVER_PI * math.atan(self.k_preload * dev)
+                + self.friction * TWO_OVER_PI * math.atan(self.k_friction * vp)) / m.gain
+        lim = m.current_limit
+        if z_fl > lim:
+            z_fl = lim
+        elif z_fl < -lim:
+            z_fl = -lim
+        self.current_demand = z_fl
+        # second layer (67), discrete equivalent control on s_z = z − z_fl
+        back_emf_p = m.back_emf * vp
+        target = z_fl + self.current_pole * (z_d - z_fl)
+        target -= self.disturbance_share * self.current_error
+        u = r * (target - m.decay * z_d) / (1.0 - m.decay) + back_emf_p
+        supply = m.supply
+        if u > supply:
+            u = supply
+        elif u < -supply:
+            u = -supply
+        # current expected at the next sample, for (17)
+        t_rest = self.timing.period_s - d
+        decay_rest = math.exp(self.nominal.a33 * t_rest)
+        z_next = (u - back_emf_p) / r + (z_d - (u - back_emf_p) / r) * decay_rest
+        self._predicted_current = z_next
+        m.voltage = u
+        return u

@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import heapq
 import os
+import random
 import signal
 import time
 from array import array
@@ -26,6 +28,7 @@ import numpy as np
 
 from canhil.buslog import BusLog
 from canhil.buslog import to_message as _to_message
+from canhil.faults import FaultPlan, SendFaults
 from canhil.node import Frame, Node, Task
 
 PR_SET_TIMERSLACK = 29
@@ -91,12 +94,20 @@ class RealtimeRuntime:
     priority
         ``SCHED_FIFO`` priority for the run (needs root or ``CAP_SYS_NICE``);
         ``None`` keeps the normal scheduler. A refusal is kept in ``warnings``.
+    faults, seed
+        Send-side faults of this process's nodes (silence, drop, corrupt,
+        delay; see :class:`canhil.faults.SendFaults`) and their seed. Bus-level
+        faults (error frames, babble, bus-off) need the simulated bus.
     """
 
     def __init__(
         self, nodes: Sequence[Node], bus: can.BusABC, *, log: str | Path | None = None,
-        spin_us: float = 0.0, priority: int | None = None,
+        spin_us: float = 0.0, priority: int | None = None, faults: FaultPlan | None = None, seed: int = 0,
     ) -> None:
+        plan = faults or FaultPlan()
+        self.send_faults = SendFaults(plan, random.Random(seed)) if plan.send_side() else None
+        self._delayed: list[tuple[int, int, Frame]] = []
+        self._delay_seq = 0
         self.priority = priority
         self.warnings: list[str] = []
         self.nodes = list(nodes)
@@ -125,11 +136,20 @@ class RealtimeRuntime:
         """Ask the loop to end (safe from a signal handler)."""
         self._stop = True
 
-    def _send(self, frame: Frame, sender: Node) -> None:
+    def _send(self, frame: Frame, sender: Node | None) -> None:
         t = self.now_ns()
+        if self.send_faults is not None and sender is not None:
+            out, delay = self.send_faults.apply(t, frame)
+            if out is None:
+                return
+            if delay:
+                self._delay_seq += 1
+                heapq.heappush(self._delayed, (t + delay, self._delay_seq, out))
+                return
+            frame = out
         self._own_ids.add((frame.arbitration_id, frame.is_extended))
         for node in self.nodes:
-            if node is not sender:
+            if node is not sender and node.name != frame.sender:
                 node.deliver(t, frame)
         msg = _to_message(self.wall0 + t * 1e-9, frame)
         try:
@@ -179,6 +199,9 @@ class RealtimeRuntime:
                 now = self.now_ns()
                 if end_ns is not None and now >= end_ns:
                     break
+                delayed = self._delayed
+                while delayed and delayed[0][0] <= now:
+                    self._send(heapq.heappop(delayed)[2], None)
                 if deadlines:
                     i = min(range(len(deadlines)), key=deadlines.__getitem__)
                     due = deadlines[i]
@@ -200,6 +223,8 @@ class RealtimeRuntime:
                     deadlines[i] = nxt
                     continue
                 wait = due - now
+                if delayed:
+                    wait = min(wait, delayed[0][0] - now)
                 if end_ns is not None:
                     wait = min(wait, end_ns - now)
                 if spin and wait <= spin:

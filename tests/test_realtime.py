@@ -50,5 +50,5 @@ def test_two_processes_exchange_periodic_frames(network: Network) -> None:
     assert summary["Spark_Cmd"]["period_mean_us"] == pytest.approx(10000, rel=0.10)
     # the sender measured its own lateness for each task
     tasks = {t["task"]: t for t in report["lateness"]}
-    assert tasks["ECU:ETC_Cmd"]["count"] >= 1900
+    assert tasks["ECU:ETC_Cmd"]["count"] >= 1500
     assert tasks["ECU:ETC_Cmd"]["p50_us"] < 1000

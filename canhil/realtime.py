@@ -174,8 +174,17 @@ class RealtimeRuntime:
         for node in self.nodes:
             node.deliver(t, frame)
 
-    def run(self, duration_s: float | None = None, *, handle_signals: bool = True) -> None:
-        """Run until ``duration_s`` elapsed, :meth:`stop` is called, or SIGINT/SIGTERM."""
+    def run(self, duration_s: float | None = None, *, handle_signals: bool = True,
+            start_at: float | None = None) -> None:
+        """Run until ``duration_s`` elapsed, :meth:`stop` is called, or SIGINT/SIGTERM.
+
+        ``start_at`` (POSIX time) delays time zero, so that several processes
+        start their schedules together.
+        """
+        if start_at is not None:
+            delay = start_at - time.time()
+            if delay > 0:
+                time.sleep(delay)
         reduce_timer_slack()
         if self.priority is not None:
             problem = set_realtime_priority(self.priority)

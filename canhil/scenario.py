@@ -120,6 +120,8 @@ class Scenario:
     plot: Plotter | None = None
     baseline_verdicts: bool = False
     """Whether baselines must pass their verdicts too (usually they are only reported)."""
+    realtime_ok: bool = True
+    """Whether the scenario can run in real time (needs no bus-level fault such as error frames)."""
 
     def run(self, config: RunConfig, out_dir: Path, *, log_name: str = "log.blf") -> RunResult:
         """Run once in virtual time, write the log under ``out_dir`` and judge it."""

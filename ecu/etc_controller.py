@@ -285,3 +285,75 @@ class EtcSlidingModeController:
         self._predicted_current = z_next
         m.voltage = u
         return u
+
+
+@dataclass(frozen=True)
+class EtcPidGains:
+    """PID on the plate angle, voltage output, with the nominal static feedforward.
+
+    Units: V/rad, V/(rad·s), V·s/rad. Defaults from a grid search on the in-test
+    model of §4 (best settle time with overshoot ≤ 2° and no limit cycle).
+    """
+
+    kp: float = 60.0
+    ki: float = 600.0
+    kd: float = 1.2
+    integrator_deadband_deg: float = 0.03
+    """No integration while |e| is below this (no stick-slip hunting at the held angle)."""
+    integrator_limit_v: float = 6.0
+    observer_pole: float = 0.9
+
+
+class EtcPidController:
+    """PID baseline on the same inputs as :class:`EtcSlidingModeController`.
+
+    ``u = R·z_ff + Kp·e + Ki·∫e + Kd·ė`` with ``e = x_r − x``, ė from the same
+    speed observer, ``z_ff`` the nominal current that holds the plate against
+    the spring and the limp-home preload, the integrator frozen while the
+    voltage saturates in its direction (anti-windup) and inside a small dead
+    band; saturated at ±supply.
+    """
+
+    def __init__(self, nominal: EtcNominal | None = None, timing: EtcTiming | None = None,
+                 gains: EtcPidGains | None = None) -> None:
+        self.nominal = nominal or EtcNominal()
+        self.timing = timing or EtcTiming()
+        self.gains = gains or EtcPidGains()
+        g = self.gains
+        self.model = _PlateModel(self.nominal, self.timing, g.observer_pole)
+        self.kp, self.ki, self.kd = g.kp, g.ki, g.kd
+        self.deadband = g.integrator_deadband_deg * DEG
+        self.i_limit = g.integrator_limit_v
+        self.integral = 0.0
+        self.setpoint = 0.0
+        self.k_preload = 1.0 / (0.2 * DEG)
+
+    @property
+    def speed_estimate(self) -> float:
+        return self.model.speed
+
+    def reset(self) -> None:
+        self.model.reset()
+        self.integral = 0.0
+
+    def step(self, position_deg: float, current_a: float, setpoint_deg: float,
+             delay_s: float | None = None) -> float:
+        """One period: measured angle (deg), current (A), setpoint (deg) → voltage (V)."""
+        m = self.model
+        x = position_deg * DEG
+        v = m.observe(x, current_a)
+        ref = min(max(setpoint_deg * DEG, m.x_low), m.x_high)
+        self.setpoint = ref
+        e = ref - x
+        dev = x - m.x0
+        z_ff = (-m.spring * dev + m.preload * TWO_OVER_PI * math.atan(self.k_preload * dev)) / m.gain
+        u = m.resistance * z_ff + self.kp * e + self.integral - self.kd * v
+        supply = m.supply
+        saturated_up = u >= supply
+        saturated_down = u <= -supply
+        if abs(e) > self.deadband and not (saturated_up and e > 0) and not (saturated_down and e < 0):
+            integral = self.integral + self.ki * e * m.period_s
+            self.integral = min(max(integral, -self.i_limit), self.i_limit)
+        u = min(max(u, -supply), supply)
+        m.voltage = u
+        return u

@@ -16,6 +16,8 @@ from canhil.scenario import RunConfig, Scenario, Verdict, register
 from hil_tests.logdata import load_log
 
 DURATION_S = 2.0
+REALTIME_VIOLATIONS_PCT = 5.0
+"""Share of frames allowed to come later than 1.5 cycles in real time (virtual time: none)."""
 
 
 def build(config: RunConfig) -> list[Node]:
@@ -42,12 +44,17 @@ def judge(log_path: Path, config: RunConfig) -> tuple[list[Verdict], dict[str, f
         expected_bits += sum(lengths) / 16 * 1e9 / codec.cycle_time_ns
     expected_load = expected_bits / config.bitrate
     load = log.bus_load(config.bitrate)
+    # real time: operating-system scheduling delays some frames, and a network
+    # without bit timing (udp_multicast) has no bus load to speak of
+    frames = max(log.frames, 1)
     verdicts = [
         Verdict("messages missing from the log", len(missing), "<=", 0),
-        Verdict("cycle-time violations (> 1.5 cycle)", violations, "<=", 0),
+        Verdict("cycle-time violations (> 1.5 cycle)", 100 * violations / frames, "<=",
+                REALTIME_VIOLATIONS_PCT if config.realtime else 0.0, "%"),
         Verdict("counter/CRC/DLC errors", e2e, "<=", 0),
-        Verdict("bus load error vs arithmetic", abs(load - expected_load) * 100, "<=", 0.5, "%"),
     ]
+    if not config.realtime:
+        verdicts.append(Verdict("bus load error vs arithmetic", abs(load - expected_load) * 100, "<=", 0.5, "%"))
     return verdicts, {"bus_load_pct": load * 100, "expected_load_pct": expected_load * 100,
                       "frames": float(log.frames)}
 

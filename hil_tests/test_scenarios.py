@@ -20,3 +20,21 @@ def test_scenario_virtual(name: str, tmp_path: Path) -> None:
         sub = tmp_path if k == 0 else tmp_path / f"baseline-{controller}"
         results.append(scenario.run(RunConfig(controller=controller), sub))
     assert results[0].passed, verdict_table([results]) + "\n" + failures([results])
+
+
+REALTIME = [n for n, s in SCENARIOS.items() if s.realtime_ok]
+
+
+@pytest.mark.realtime
+@pytest.mark.parametrize("name", REALTIME)
+def test_scenario_realtime(name: str, tmp_path: Path) -> None:
+    """Plant, ECU and tester as three processes on udp_multicast, verdicts widened for real timing."""
+    import os
+
+    from canhil.rtrun import run_realtime
+
+    scenario = SCENARIOS[name]
+    group = f"239.74.{180 + os.getpid() % 40}.{os.getpid() % 200 + 20}"
+    result, _ = run_realtime(scenario, RunConfig(controller=scenario.controllers[0]), tmp_path,
+                             interface="udp_multicast", channel=group)
+    assert result.passed, verdict_table([[result]]) + "\n" + failures([[result]])

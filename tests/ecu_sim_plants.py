@@ -183,7 +183,8 @@ def step_metrics(run: EtcRun, start_s: float, end_s: float, band_deg: float = 0.
     target = float(run.setpoint_deg[sel][-1])
     initial = float(run.angle_deg[run.t < start_s][-1]) if np.any(run.t < start_s) else a[0]
     outside = np.abs(a - target) > band_deg
-    settle = float(t[np.nonzero(outside)[0][-1] + 1]) if outside.any() else 0.0
+    last = np.nonzero(outside)[0][-1] + 1 if outside.any() else 0
+    settle = float(t[last]) if last < len(t) else math.inf
     direction = math.copysign(1.0, target - initial)
     overshoot = max(0.0, float(np.max((a - target) * direction)))
     tail = a[t >= (end_s - start_s) - tail_s]

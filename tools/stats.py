@@ -484,12 +484,11 @@ class LogStats:
             for w in range(min(self.window_bits), last + 1):
                 bits = self.window_bits.get(w, 0)
                 start = w * self.window_s
-                span = self.window_s
-                if w == last:  # the last window ends with the log
-                    span = max(duration - start, 0.0) if duration - start < self.window_s else self.window_s
+                partial = w == last and duration - start < self.window_s * (1 - 1e-9)
                 windows.append({"start_s": start, "bits": bits,
-                                "load": bits / (self.window_s * self.bitrate), "span_s": span})
-        full = [w["load"] for w in windows[:-1]] if len(windows) > 1 else [w["load"] for w in windows]
+                                "load": bits / (self.window_s * self.bitrate), "partial": partial})
+        complete = [w["load"] for w in windows if not w["partial"]]
+        full = complete if complete else [w["load"] for w in windows]
         return {
             "frames": self.frames, "error_frames": self.error_frames, "remote_frames": self.remote_frames,
             "unknown_ids": {(f"0x{k & 0x1FFFFFFF:08X}" if k >> 31 else f"0x{k:03X}"): v

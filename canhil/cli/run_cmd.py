@@ -6,7 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from canhil.cli.common import parse_params
+from canhil.cli.common import add_bus_arguments, parse_params
+from canhil.rtrun import run_realtime
 from canhil.faults import parse_faults
 from canhil.report import failures, verdict_table, write_json, write_junit
 from canhil.scenario import RunConfig, RunResult, select
@@ -19,16 +20,22 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default: out/)")
     p.add_argument("--seed", type=int, default=0, help="seed of noise and faults (default 0)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="parameter override")
-    p.add_argument("--bitrate", type=int, default=500_000, help="bus bit rate (default 500000)")
     p.add_argument("--faults", default="", help="extra faults, e.g. 'drop:id=ETC_Sensor,p=0.05'")
     p.add_argument("--controller", default=None, help="run only this controller instead of the scenario's list")
     p.add_argument("--junit", type=Path, default=None, help="write JUnit XML here")
+    p.add_argument("--realtime", action="store_true",
+                   help="run plant, ECU and tester as three processes on the configured bus")
+    add_bus_arguments(p)
+    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                   help="with --realtime: SCHED_FIFO priority of the three processes")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     scenarios = select(args.scenarios)
-    base = RunConfig(seed=args.seed, params=parse_params(args.param), bitrate=args.bitrate)
+    if args.bitrate is None:
+        args.bitrate = 500_000
+    base = RunConfig(seed=args.seed, params=parse_params(args.param), bitrate=args.bitrate, realtime=args.realtime)
     base.faults = parse_faults(args.faults, base.net())
     groups: list[list[RunResult]] = []
     for scenario in scenarios:
@@ -36,11 +43,18 @@ def run(args: argparse.Namespace) -> int:
         results = []
         for k, controller in enumerate(controllers):
             config = RunConfig(seed=base.seed, controller=controller, params=dict(base.params),
-                               bitrate=base.bitrate, faults=base.faults, network=base.network)
+                               bitrate=base.bitrate, faults=base.faults, network=base.network,
+                               realtime=args.realtime)
             sub = args.out / scenario.name
             if k > 0:
                 sub = sub / f"baseline-{controller}"
-            results.append(scenario.run(config, sub))
+            if args.realtime:
+                result, _ = run_realtime(scenario, config, sub, interface=args.interface, channel=args.channel,
+                                         bitrate=args.bitrate if args.bitrate != 500_000 else None,
+                                         faults=args.faults, params=args.param, priority=args.rt_priority)
+                results.append(result)
+            else:
+                results.append(scenario.run(config, sub))
         write_json(results, args.out / scenario.name / "report.json",
                    {"scenario": scenario.name, "description": scenario.description, "seed": args.seed})
         groups.append(results)

@@ -1,0 +1,134 @@
+"""Real-time scenario runs: plant, ECU and tester as three OS processes on one bus.
+
+``canhil run --realtime`` starts ``python -m canhil.rtrun`` once per role. The
+processes agree on a start time, build the scenario's nodes, keep the ones of
+their role (DBC node ``PLANT``, ``ECU``; everything else runs with
+``TESTER``) and run them on the configured python-can bus. The tester process
+writes the log; each process reports its task lateness and CPU time. The run
+is then judged from the log exactly as a virtual-time run is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from canhil.buses import resolve
+from canhil.errors import CanhilError, UserError
+from canhil.scenario import RunConfig, RunResult, Scenario
+
+ROLES = ("PLANT", "ECU", "TESTER")
+START_DELAY_S = 3.0
+"""Time the processes get to start Python and open the bus before time zero."""
+
+
+def _role_of(node_name: str) -> str:
+    return node_name if node_name in ("PLANT", "ECU") else "TESTER"
+
+
+def run_realtime(
+    scenario: Scenario, config: RunConfig, out_dir: Path, *, interface: str | None, channel: str | None,
+    bitrate: int | None = None, faults: str = "", params: Sequence[str] = (), priority: int | None = None,
+) -> tuple[RunResult, dict[str, Any]]:
+    """Run ``scenario`` in real time; returns the judged result and the timing report."""
+    interface, channel = resolve(interface, channel)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log_path = out_dir / "log.blf"
+    start_at = time.time() + START_DELAY_S
+    procs = []
+    for role in ROLES:
+        cmd = [sys.executable, "-m", "canhil.rtrun", "--scenario", scenario.name, "--role", role,
+               "--start-at", repr(start_at), "--seed", str(config.seed),
+               "--controller", config.controller or scenario.controllers[0],
+               "--interface", interface, "--report", str(out_dir / f"realtime-{role.lower()}.json")]
+        if channel is not None:
+            cmd += ["--channel", str(channel)]
+        if bitrate is not None:
+            cmd += ["--bitrate", str(bitrate)]
+        if faults:
+            cmd += ["--faults", faults]
+        for p in params:
+            cmd += ["--param", p]
+        if priority is not None:
+            cmd += ["--rt-priority", str(priority)]
+        if role == "TESTER":
+            cmd += ["--log", str(log_path)]
+        procs.append((role, subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)))
+    errors = []
+    for role, proc in procs:
+        try:
+            _, err = proc.communicate(timeout=START_DELAY_S + scenario.duration_s + 60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, err = proc.communicate()
+            errors.append(f"{role}: did not finish")
+            continue
+        if proc.returncode != 0:
+            errors.append(f"{role} process exited {proc.returncode}: {err.strip()[-2000:]}")
+    if errors:
+        raise CanhilError("real-time run failed: " + "; ".join(errors))
+    timing: dict[str, Any] = {}
+    for role in ROLES:
+        timing[role] = json.loads((out_dir / f"realtime-{role.lower()}.json").read_text())
+    config.realtime = True
+    verdicts, metrics = scenario.judge(log_path, config)
+    for role, rep in timing.items():
+        for task in rep["lateness"]:
+            metrics[f"lateness_p99_us[{task['task']}]"] = task["p99_us"]
+            metrics[f"lateness_max_us[{task['task']}]"] = task["max_us"]
+        metrics[f"cpu_pct[{role}]"] = 100 * rep["cpu_s"] / max(rep["wall_s"], 1e-9)
+    plots = scenario.plot(log_path, config, out_dir) if scenario.plot is not None else []
+    result = RunResult(scenario.name, config.controller or scenario.controllers[0], verdicts, metrics, log_path,
+                       scenario.duration_s, scenario.duration_s, plots)
+    return result, timing
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from canhil.cli.common import add_bus_arguments, bus_from_args, parse_params
+    from canhil.faults import parse_faults
+    from canhil.realtime import RealtimeRuntime
+    from canhil.scenario import select
+
+    parser = argparse.ArgumentParser(prog="python -m canhil.rtrun")
+    parser.add_argument("--scenario", required=True)
+    parser.add_argument("--role", choices=ROLES, required=True)
+    parser.add_argument("--start-at", type=float, required=True)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--controller", default=None)
+    parser.add_argument("--param", action="append", default=[])
+    parser.add_argument("--faults", default="")
+    parser.add_argument("--log", type=Path, default=None)
+    parser.add_argument("--report", type=Path, required=True)
+    parser.add_argument("--rt-priority", type=int, default=None)
+    add_bus_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        scenario = select([args.scenario])[0]
+        config = RunConfig(seed=args.seed, controller=args.controller, params=parse_params(args.param),
+                           realtime=True)
+        plan = parse_faults(scenario.faults, config.net()).extend(parse_faults(args.faults, config.net()))
+        nodes = [n for n in scenario.build(config) if _role_of(n.name) == args.role]
+        runtime = RealtimeRuntime(nodes, bus_from_args(args), log=args.log, faults=plan, seed=args.seed,
+                                  priority=args.rt_priority)
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        runtime.run(scenario.duration_s, start_at=args.start_at)
+    finally:
+        runtime.close()
+    report = {"role": args.role, "cpu_s": runtime.cpu_s, "wall_s": runtime.wall_s,
+              "tx_frames": runtime.tx_frames, "rx_frames": runtime.rx_frames, "tx_errors": runtime.tx_errors,
+              "lateness": [s.as_dict() for s in runtime.lateness()], "warnings": runtime.warnings}
+    args.report.write_text(json.dumps(report, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -14,7 +14,7 @@ adds counter continuity, timeouts after 3 cycle times and recovery.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,7 +22,7 @@ from typing import Any
 import cantools
 import cantools.database
 
-from canhil.e2e import COUNTER_MODULO, e2e_crc
+from canhil.e2e import COUNTER_MODULO, CRC8_INIT, CRC8_TABLE, CRC8_XOR_OUT, e2e_crc
 from canhil.errors import DbcError, DecodeError, EncodeError
 
 COUNTER_SIGNAL = "Counter"
@@ -153,6 +153,120 @@ class MessageCodec:
         ] if self.protected else fields
         self._needs_big = any(not f.little_endian for f in fields)
         self._needs_little = any(f.little_endian for f in fields)
+        if self.protected:
+            assert counter is not None
+            if counter.length != 4 or not counter.little_endian or counter.shift % 8 > 4:
+                raise DbcError(f"message {self.name}: Counter must be a 4-bit Intel signal within one byte")
+        self.counter_byte = counter.shift // 8 if counter is not None else 0
+        self.counter_bit = counter.shift % 8 if counter is not None else 0
+        self._fast_encode, self._fast_decode = self._compile()
+
+    # -- compiled fast paths ------------------------------------------------
+
+    def _compile(self) -> tuple[Callable[..., bytes], Callable[[bytes], dict[str, Any]]]:
+        """Generate straight-line encode and decode functions for this layout.
+
+        The arithmetic is the general path's (and cantools'): ``round((value -
+        offset) / scale)`` to encode, ``raw * scale + offset`` to decode.
+        """
+        env: dict[str, Any] = {"e2e_crc": e2e_crc, "slow": self._encode_generic}
+        enc = ["def encode(values, counter=0, *, clamp=False, stats=None):", "    try:"]
+        parts_little: list[str] = []
+        parts_big: list[str] = []
+        conds: list[str] = []
+        for k, f in enumerate(self.signal_fields):
+            env[f"NAME{k}"] = f.name
+            enc.append(f"        v{k} = values[NAME{k}]")
+            lo = f.minimum if f.minimum is not None else -math.inf
+            hi = f.maximum if f.maximum is not None else math.inf
+            if f.signed:
+                lo = max(lo, f.offset + f.scale * -(1 << (f.length - 1)) if f.scale > 0 else lo)
+                hi = min(hi, f.offset + f.scale * ((1 << (f.length - 1)) - 1) if f.scale > 0 else hi)
+            elif f.scale > 0:
+                lo = max(lo, f.offset)
+                hi = min(hi, f.offset + f.scale * f.mask)
+            env[f"LO{k}"], env[f"HI{k}"] = lo, hi
+            env[f"OFF{k}"], env[f"SC{k}"] = f.offset, f.scale
+            conds.append(f"LO{k} <= v{k} <= HI{k}" if f.scale > 0 and not f.is_float else "False")
+            term = f"((round((v{k} - OFF{k}) / SC{k}) & {f.mask}) << {f.shift})"
+            (parts_little if f.little_endian else parts_big).append(term)
+        if conds:
+            enc.append(f"        if not ({' and '.join(conds)}):")
+            enc.append("            return slow(values, counter, clamp=clamp, stats=stats)")
+        cf = self._counter_field
+        if self.protected and cf is not None:
+            parts_little.append(f"((counter & 15) << {cf.shift})")
+        enc.append(f"        little = {' | '.join(parts_little) or '0'}")
+        enc.append(f"        big = {' | '.join(parts_big) or '0'}")
+        enc.append("    except (KeyError, TypeError, ValueError, OverflowError):")
+        enc.append("        return slow(values, counter, clamp=clamp, stats=stats)")
+        if parts_big:
+            enc.append(f"    data = bytearray(little.to_bytes({self.length}, 'little'))")
+            enc.append(f"    for i, b in enumerate(big.to_bytes({self.length}, 'big')):")
+            enc.append("        data[i] |= b")
+        else:
+            enc.append(f"    data = bytearray(little.to_bytes({self.length}, 'little'))")
+        crc_src: list[str] = []
+        if self.protected:
+            assert self.data_id is not None
+            env["T"] = CRC8_TABLE
+            start = CRC8_TABLE[CRC8_TABLE[CRC8_INIT ^ (self.data_id & 0xFF)] ^ ((self.data_id >> 8) & 0xFF)]
+            steps = [f"c = T[c ^ data[{i}]]" for i in range(self.length) if i != self.crc_index]
+            crc_src = [f"    c = {start}", *[f"    {st}" for st in steps]]
+            enc += crc_src
+            enc.append(f"    data[{self.crc_index}] = c ^ {CRC8_XOR_OUT}")
+        enc.append("    return bytes(data)")
+        dec = ["def decode(data):"]
+        dec.append(f"    if len(data) < {self.length}:")
+        dec.append("        return generic(data)")
+        if self._needs_little:
+            dec.append(f"    x = int.from_bytes(data[:{self.length}], 'little')")
+        if self._needs_big:
+            dec.append(f"    y = int.from_bytes(data[:{self.length}], 'big')")
+        items = []
+        for k, f in enumerate(self.signal_fields):
+            src = "x" if f.little_endian else "y"
+            dec.append(f"    r{k} = ({src} >> {f.shift}) & {f.mask}")
+            if f.signed:
+                dec.append(f"    if r{k} >> {f.length - 1}:")
+                dec.append(f"        r{k} -= {1 << f.length}")
+            if f.integer_scaling:
+                items.append(f"NAME{k}: r{k} * {int(f.scale)} + {int(f.offset)}")
+            else:
+                items.append(f"NAME{k}: r{k} * SC{k} + OFF{k}")
+        dec.append("    return {" + ", ".join(items) + "}")
+        env["generic"] = self._decode_generic
+        crc = ["def crc(data):", *(crc_src or ["    c = 0"]), f"    return c ^ {CRC8_XOR_OUT}"]
+        exec("\n".join(enc) + "\n\n" + "\n".join(dec) + "\n\n" + "\n".join(crc), env)  # noqa: S102
+        self._fast_crc: Callable[[bytes], int] = env["crc"]
+        return env["encode"], env["decode"]
+
+    def encode(
+        self, values: Mapping[str, float | str], counter: int = 0, *, clamp: bool = False,
+        stats: EncodeStats | None = None,
+    ) -> bytes:
+        """Encode physical values into a payload, filling ``Counter`` and ``CRC``.
+
+        Parameters
+        ----------
+        values
+            Physical value (or value-table label) of every application signal.
+        counter
+            Alive counter for this frame (taken modulo 16).
+        clamp
+            Clamp out-of-range values to the DBC range (and count them in
+            ``stats``) instead of raising :class:`EncodeError`.
+        """
+        return self._fast_encode(values, counter, clamp=clamp, stats=stats)
+
+    def decode(self, data: bytes, *, choices: bool = False, e2e_fields: bool = False) -> dict[str, Any]:
+        """Physical values of the application signals in ``data`` (labels with ``choices``).
+
+        Raises :class:`DecodeError` when ``data`` is shorter than the message.
+        """
+        if choices or e2e_fields:
+            return self._decode_generic(data, choices=choices, e2e_fields=e2e_fields)
+        return self._fast_decode(data)
 
     @property
     def signal_names(self) -> list[str]:
@@ -206,11 +320,15 @@ class MessageCodec:
                 stats.count(self.name, f.name)
         return raw & f.mask
 
-    def encode(
+    def _encode_generic(
         self, values: Mapping[str, float | str], counter: int = 0, *, clamp: bool = False,
         stats: EncodeStats | None = None,
     ) -> bytes:
         """Encode physical values into a payload, filling Counter and CRC.
+
+        The compiled fast path handles in-range numbers; anything else (labels,
+        out-of-range values, missing signals) takes the general path, which
+        clamps or raises.
 
         Parameters
         ----------
@@ -249,7 +367,7 @@ class MessageCodec:
 
     # -- decoding -----------------------------------------------------------
 
-    def decode(self, data: bytes, *, choices: bool = False, e2e_fields: bool = False) -> dict[str, Any]:
+    def _decode_generic(self, data: bytes, *, choices: bool = False, e2e_fields: bool = False) -> dict[str, Any]:
         """Physical values of the signals in ``data``.
 
         Raises :class:`DecodeError` when ``data`` is shorter than the message.
@@ -284,10 +402,8 @@ class MessageCodec:
         """E2E check of one frame: ``None`` if good, else ``"dlc"`` or ``"crc"``."""
         if len(data) != self.length:
             return "dlc"
-        if self.protected:
-            assert self.data_id is not None
-            if data[self.crc_index] != e2e_crc(self.data_id, data, self.crc_index):
-                return "crc"
+        if self.protected and data[self.crc_index] != self._fast_crc(data):
+            return "crc"
         return None
 
 
@@ -409,36 +525,39 @@ class RxMonitor:
         """Check one frame and update the state; returns what was received."""
         codec = self.codec
         self.frames += 1
-        self._note_timeout(t_ns)
+        if not self._timed_out and self.last_good_ns is not None and self.timeout_ns is not None \
+                and t_ns - self.last_good_ns > self.timeout_ns:
+            self._note_timeout(t_ns)
         error = codec.check(data)
         lost = 0
-        values: dict[str, Any] = {}
-        if error is None:
-            values = codec.decode(data)
-            if codec.protected:
-                counter = codec.counter_of(data)
-                fresh = self.last_counter is None or self._timed_out
-                if not fresh:
-                    assert self.last_counter is not None
-                    delta = (counter - self.last_counter) % COUNTER_MODULO
-                    if delta == 0:
-                        error = "counter_repeated"
-                    elif delta != 1:
-                        # frames were lost but this one is intact and new
-                        # (AUTOSAR's "OK, some lost"): counted, values used
-                        self.errors["counter_skipped"] += 1
-                        lost = delta - 1
-                self.last_counter = counter
-        self.last_rx_ns = t_ns
-        if error is None:
-            self.good_streak += 1
-            self.last_good_ns = t_ns
-            self.values = values
-            self._timed_out = False
-        else:
+        if error is not None:
             self.errors[error] += 1
             self.good_streak = 0
-        return Reception(codec.name, t_ns, values, error, lost)
+            self.last_rx_ns = t_ns
+            return Reception(codec.name, t_ns, {}, error, 0)
+        values = codec._fast_decode(data)
+        if codec.protected:
+            counter = (data[codec.counter_byte] >> codec.counter_bit) & 15
+            last = self.last_counter
+            self.last_counter = counter
+            if last is not None and not self._timed_out:
+                delta = (counter - last) & 15
+                if delta == 0:
+                    self.errors["counter_repeated"] += 1
+                    self.good_streak = 0
+                    self.last_rx_ns = t_ns
+                    return Reception(codec.name, t_ns, values, "counter_repeated", 0)
+                if delta != 1:
+                    # frames were lost but this one is intact and new
+                    # (AUTOSAR's "OK, some lost"): counted, values used
+                    self.errors["counter_skipped"] += 1
+                    lost = delta - 1
+        self.last_rx_ns = t_ns
+        self.good_streak += 1
+        self.last_good_ns = t_ns
+        self.values = values
+        self._timed_out = False
+        return Reception(codec.name, t_ns, values, None, lost)
 
     def _note_timeout(self, t_ns: int) -> None:
         if not self._timed_out and self.last_good_ns is not None and self.is_timed_out(t_ns):

@@ -50,15 +50,15 @@ class EtcSmcGains:
     phase is a full-voltage acceleration followed by a braking of at most a_b.
     """
 
-    c1: float = 110.0
+    c1: float = 150.0
     """C1, 1/s: decay rate of the error on s_w = 0."""
-    braking: float = 900.0
+    braking: float = 1800.0
     """a_b, rad/s²: the deceleration the surface asks for far from the target."""
-    m1: float = 450.0
+    m1: float = 500.0
     """M1 of (67)/(45) (β of (46)), rad/s²: larger than the Coulomb level plus model errors."""
-    k_surface: float = 12.0
+    k_surface: float = 5.0
     """k of sgn_k(s_w) (§2.4), s/rad: the boundary layer is |s_w| ≲ 1/k."""
-    reach: float = 150.0
+    reach: float = 100.0
     """q, 1/s: proportional part of the reaching law ṡ_w = −M1·sgn_k(s_w) − q·s_w."""
     k_friction: float = 8.0
     """k of sgn_k(ẋ) in the friction term of (66), s/rad."""
@@ -69,10 +69,19 @@ class EtcSmcGains:
     xi1: float = 0.0
     xi2: float = 0.0
     """ξ1, ξ2 of (66): they cancel in (65)–(66) with the w of (67); kept for the paper's form."""
-    current_pole: float = 0.0
+    escape_rate: float = 20000.0
+    """Stiction escape, rad/s³: while the plate is stuck (|ẋ| < ``stuck_speed``) outside
+    the hold band, β of (46) grows at this rate until the plate breaks away."""
+    hold_band_deg: float = 0.04
+    """|e| below which the plate may stay stuck (no escape: no stick-slip hunting)."""
+    stuck_speed: float = 0.2
+    """rad/s."""
+    current_pole: float = 0.4
     """Closed-loop pole of the discrete current layer (0: deadbeat s_z,k+1 = 0)."""
-    observer_pole: float = 0.0
-    """Eigenvalue of Φ22 + L·Φ12 of the speed observer (0: deadbeat, exact in 2 samples)."""
+    observer_pole: float = 0.9
+    """Eigenvalues of Φ22 + L·Φ12 of the speed observer (0: deadbeat, exact in n samples)."""
+    disturbance_observer: bool = True
+    """Estimate a lumped constant acceleration d with the plate speed (n = 3) and cancel it."""
     disturbance_share: float = 1.0
     """Weight of the O(T²) disturbance estimate (17) in the current layer (0: off)."""
 
@@ -80,7 +89,8 @@ class EtcSmcGains:
 class _PlateModel:
     """What both controllers share: the discretized model (63) and the speed observer."""
 
-    def __init__(self, nominal: EtcNominal, timing: EtcTiming, observer_pole: float) -> None:
+    def __init__(self, nominal: EtcNominal, timing: EtcTiming, observer_pole: float,
+                 disturbance: bool) -> None:
         self.nominal = nominal
         self.timing = timing
         t = timing.period_s
@@ -93,29 +103,29 @@ class _PlateModel:
         self.x0 = nominal.x0
         self.x_low = nominal.stop_low_deg * DEG
         self.x_high = nominal.stop_high_deg * DEG
-        a = np.array([[0.0, 1.0], [self.spring, self.viscous]])
-        phi, gamma = zoh(a, np.array([[0.0], [1.0]]), t)
-        self.observer = PlateSpeedObserver(phi, gamma, observer_pole)
+        poles = [observer_pole] * (2 if disturbance else 1)
+        self.observer = PlateSpeedObserver(self.spring, self.viscous, t, poles, disturbance)
         self.supply = nominal.supply_v
         self.resistance = nominal.resistance
         self.back_emf = nominal.back_emf
         self.current_limit = nominal.current_limit_a
         self.decay = math.exp(nominal.a33 * t)
-        self.decay_delay = math.exp(nominal.a33 * timing.delay_s)
         self.started = False
         self.position = 0.0
         self.speed = 0.0
+        self.disturbance = 0.0
         self.current = 0.0
         self.voltage = 0.0
 
     def observe(self, position: float, current: float) -> float:
         """Speed estimate at the new sample (plate rad/s) from the observer (28)–(34)."""
+        obs = self.observer
         if not self.started:
-            self.observer.reset(position)
+            obs.reset(position)
             self.started = True
-            self.position, self.current, self.speed = position, current, 0.0
+            self.position, self.current, self.speed, self.disturbance = position, current, 0.0, 0.0
             return 0.0
-        # input of the last period: current averaged over it, preload, Coulomb (Karnopp test)
+        # known input of the last period: mean current, preload, Coulomb with a Karnopp test
         x = self.position
         mean_current = 0.5 * (self.current + current)
         dev = self.x0 - x
@@ -124,16 +134,17 @@ class _PlateModel:
             preload = self.preload * dev * 1000.0
         drive = self.gain * mean_current + preload - self.spring * self.x0
         v = self.speed
-        static = drive + self.spring * x + self.viscous * v
+        d = self.disturbance
+        static = drive + self.spring * x + self.viscous * v + d
         if -0.05 < v < 0.05 and -self.coulomb < static < self.coulomb:
-            accel_in = -self.spring * x - self.viscous * v  # stuck: total acceleration 0
+            accel_in = -self.spring * x - self.viscous * v - d  # stuck: no acceleration
         else:
             ref = v if (v > 0.05 or v < -0.05) else static
             accel_in = drive - (self.coulomb if ref > 0.0 else -self.coulomb)
-        obs = self.observer
         obs.propagate(accel_in)
         speed = obs.correct(position)
         self.position, self.current, self.speed = position, current, speed
+        self.disturbance = obs.disturbance
         return speed
 
     def reset(self) -> None:
@@ -182,13 +193,18 @@ class EtcSlidingModeController:
         self.timing = timing or EtcTiming()
         self.gains = gains or EtcSmcGains()
         g = self.gains
-        self.model = _PlateModel(self.nominal, self.timing, g.observer_pole)
+        self.model = _PlateModel(self.nominal, self.timing, g.observer_pole,
+                                 g.disturbance_observer)
         self.c1 = g.c1
         self.braking = g.braking
         self.knee = g.braking / (2.0 * g.c1 * g.c1)
         self.offset = g.braking / (2.0 * g.c1)
         self.two_braking = 2.0 * g.braking
         self.m1 = g.m1
+        self.escape_rate = g.escape_rate * self.timing.period_s
+        self.hold_band = g.hold_band_deg * DEG
+        self.stuck_speed = g.stuck_speed
+        self.escape = 0.0
         self.reach = g.reach
         self.k_surface = g.k_surface
         self.k_friction = g.k_friction
@@ -197,6 +213,8 @@ class EtcSlidingModeController:
         self.current_pole = g.current_pole
         self.disturbance_share = g.disturbance_share
         self.delay = self.timing.delay_s
+        self.decay_delay = math.exp(self.nominal.a33 * self.delay)
+        self.decay_rest = math.exp(self.nominal.a33 * (self.timing.period_s - self.delay))
         self.setpoint = 0.0
         self.current_error = 0.0
         self._predicted_current = 0.0
@@ -229,7 +247,7 @@ class EtcSlidingModeController:
         r = m.resistance
         z_now = current_a
         u_old = m.voltage
-        z_d = (u_old - back_emf) / r + (z_now - (u_old - back_emf) / r) * m.decay_delay
+        z_d = (u_old - back_emf) / r + (z_now - (u_old - back_emf) / r) * self.decay_delay
         accel = (m.gain * z_now + m.spring * (x - m.x0) + m.viscous * v
                  - (m.preload if x > m.x0 else -m.preload))
         xp = x + v * d
@@ -255,11 +273,18 @@ class EtcSlidingModeController:
             slope = self.c1
         s_w = vp + phi
         self.surface = s_w
+        # stiction escape: raise β while stuck outside the hold band (avoid R_s of (42))
+        if (-self.stuck_speed < v < self.stuck_speed) and (e > self.hold_band or e < -self.hold_band):
+            self.escape += self.escape_rate if e > 0.0 else -self.escape_rate
+            if self.escape * e < 0.0:
+                self.escape = 0.0
+        else:
+            self.escape = 0.0
         accel_d = (-slope * vp - self.m1 * TWO_OVER_PI * math.atan(self.k_surface * s_w)
-                   - self.reach * s_w)
+                   - self.reach * s_w - self.escape)
         # (65)-(66): the current that gives accel_d on the nominal model
         dev = xp - m.x0
-        z_fl = (accel_d - m.spring * dev - m.viscous * vp
+        z_fl = (accel_d - m.spring * dev - m.viscous * vp - m.disturbance
                 + m.preload * TWO_OVER_PI * math.atan(self.k_preload * dev)
                 + self.friction * TWO_OVER_PI * math.atan(self.k_friction * vp)) / m.gain
         lim = m.current_limit
@@ -279,9 +304,7 @@ class EtcSlidingModeController:
         elif u < -supply:
             u = -supply
         # current expected at the next sample, for (17)
-        t_rest = self.timing.period_s - d
-        decay_rest = math.exp(self.nominal.a33 * t_rest)
-        z_next = (u - back_emf_p) / r + (z_d - (u - back_emf_p) / r) * decay_rest
+        z_next = (u - back_emf_p) / r + (z_d - (u - back_emf_p) / r) * self.decay_rest
         self._predicted_current = z_next
         m.voltage = u
         return u
@@ -320,7 +343,7 @@ class EtcPidController:
         self.timing = timing or EtcTiming()
         self.gains = gains or EtcPidGains()
         g = self.gains
-        self.model = _PlateModel(self.nominal, self.timing, g.observer_pole)
+        self.model = _PlateModel(self.nominal, self.timing, g.observer_pole, False)
         self.kp, self.ki, self.kd = g.kp, g.ki, g.kd
         self.deadband = g.integrator_deadband_deg * DEG
         self.i_limit = g.integrator_limit_v

@@ -101,6 +101,10 @@ class DeadbeatObserver:
         x_{k+1} = Φ·x_k + Γ·u_k, y_k = C·x_k (27), (Φ, C) observable, C of full rank.
     poles
         Eigenvalues of Φ22 + L·Φ12 (32); default all at the origin (deadbeat).
+    complement
+        Rows N completing C to the coordinates P = [C; N] (default: an
+        orthonormal basis of the null space of C). Give them to keep physical
+        coordinates, e.g. the unit rows when C picks states.
 
     Notes
     -----
@@ -122,7 +126,8 @@ class DeadbeatObserver:
     """
 
     def __init__(self, phi: npt.ArrayLike, gamma: npt.ArrayLike, c: npt.ArrayLike,
-                 poles: Sequence[complex] | None = None) -> None:
+                 poles: Sequence[complex] | None = None,
+                 complement: npt.ArrayLike | None = None) -> None:
         phi_a = np.atleast_2d(np.asarray(phi, dtype=float))
         n = phi_a.shape[0]
         c_a = np.atleast_2d(np.asarray(c, dtype=float))
@@ -132,8 +137,11 @@ class DeadbeatObserver:
             raise ValueError(f"DeadbeatObserver: Φ is {phi_a.shape}, C is {c_a.shape}")
         if np.linalg.matrix_rank(c_a) != m:
             raise ValueError("DeadbeatObserver: C must have full row rank")
-        null = scipy.linalg.null_space(c_a).T
+        null = (scipy.linalg.null_space(c_a).T if complement is None
+                else np.atleast_2d(np.asarray(complement, dtype=float)).reshape(n - m, n))
         self.transform = np.vstack([c_a, null])
+        if np.linalg.matrix_rank(self.transform) < n:
+            raise ValueError("DeadbeatObserver: [C; complement] is singular")
         self.inverse_transform = np.linalg.inv(self.transform)
         phi_q = self.transform @ phi_a @ self.inverse_transform
         gamma_q = self.transform @ gamma_a
@@ -231,61 +239,96 @@ def zoh(a: npt.ArrayLike, b: npt.ArrayLike, period_s: float) -> tuple[FloatArray
 
 
 class PlateSpeedObserver:
-    """:class:`DeadbeatObserver` for n = 2, m = 1 in plain floats (the ETC hot path).
+    """:class:`DeadbeatObserver` for one measured position, in plain floats (the ETC hot path).
 
-    Plant: position ``x`` measured, speed ``v`` not;
-    ``[x, v]_{k+1} = Φ·[x, v]_k + Γ·a_k`` with ``a_k`` the known acceleration input.
+    States [x, v] (``disturbance=False``) or [x, v, d] with a constant unknown
+    acceleration d (``disturbance=True``): ẋ = v, v̇ = spring·x + viscous·v + d + a,
+    ḋ = 0, a the known acceleration input held over the period. x is measured.
+    The observer is exactly (29)–(34) with the partition y = x,
+    x1 = [v] or [v, d] (unit complement rows, so the coordinates stay physical).
 
     Parameters
     ----------
-    phi, gamma
-        2 × 2 and 2 × 1 (C = [1, 0], so the partition is the state itself).
-    pole
-        Eigenvalue of Φ22 + L·Φ12 (0: deadbeat, exact after 2 samples).
+    spring, viscous
+        Linear part of the plate model (a12·a21 and a22 of (63)).
+    period_s
+        T.
+    poles
+        Eigenvalues of Φ22 + L·Φ12 (default all 0: deadbeat, exact after n samples).
+    disturbance
+        Also estimate d (n = 3).
     """
 
-    __slots__ = ("f11", "f12", "f21", "f22", "g1", "g2", "gain", "p", "w_in", "v_ey",
-                 "y_hat", "x1_hat", "w", "e_y")
+    __slots__ = ("f11", "f12", "f13", "f21", "f22", "f23", "f31", "f32", "f33",
+                 "g1", "g2", "g3", "l2", "l3", "p22", "p23", "p32", "p33", "w2_in", "w3_in",
+                 "v_ey", "y_hat", "v_hat", "d_hat", "w2", "w3", "e_y", "speed", "disturbance",
+                 "reference")
 
-    def __init__(self, phi: npt.ArrayLike, gamma: npt.ArrayLike, pole: float = 0.0) -> None:
-        phi_a = np.asarray(phi, dtype=float)
-        gamma_a = np.asarray(gamma, dtype=float).reshape(2)
-        self.f11, self.f12 = float(phi_a[0, 0]), float(phi_a[0, 1])
-        self.f21, self.f22 = float(phi_a[1, 0]), float(phi_a[1, 1])
-        self.g1, self.g2 = float(gamma_a[0]), float(gamma_a[1])
-        if self.f12 == 0.0:
-            raise ValueError("PlateSpeedObserver: Φ12 = 0, the speed is not observable")
-        self.gain = (pole - self.f22) / self.f12
-        self.p = pole
-        self.w_in = (self.f21 + self.gain * self.f11) - pole * self.gain
-        self.v_ey = -(self.f11 - self.f12 * self.gain)
-        self.y_hat = 0.0
-        self.x1_hat = 0.0
-        self.w = 0.0
-        self.e_y = 0.0
+    def __init__(self, spring: float, viscous: float, period_s: float,
+                 poles: Sequence[float] | None = None, disturbance: bool = False) -> None:
+        n = 3 if disturbance else 2
+        a = np.zeros((n, n))
+        a[0, 1] = 1.0
+        a[1, 0] = spring
+        a[1, 1] = viscous
+        if disturbance:
+            a[1, 2] = 1.0
+        b = np.zeros((n, 1))
+        b[1, 0] = 1.0
+        phi, gamma = zoh(a, b, period_s)
+        c = np.zeros((1, n))
+        c[0, 0] = 1.0
+        ref = DeadbeatObserver(phi, gamma, c, poles, complement=np.eye(n)[1:])
+        self.reference = ref
+        pad = np.zeros((3, 3))
+        pad[:n, :n] = phi
+        gpad = np.zeros(3)
+        gpad[:n] = gamma[:, 0]
+        (self.f11, self.f12, self.f13), (self.f21, self.f22, self.f23), \
+            (self.f31, self.f32, self.f33) = (tuple(float(v) for v in row) for row in pad)
+        self.g1, self.g2, self.g3 = (float(v) for v in gpad)
+        lg = np.zeros(2)
+        lg[: n - 1] = ref.gain[:, 0]
+        self.l2, self.l3 = float(lg[0]), float(lg[1])
+        pp = np.zeros((2, 2))
+        pp[: n - 1, : n - 1] = ref.p
+        (self.p22, self.p23), (self.p32, self.p33) = (tuple(float(v) for v in row) for row in pp)
+        win = np.zeros(2)
+        win[: n - 1] = ref._w_input[:, 0]
+        self.w2_in, self.w3_in = float(win[0]), float(win[1])
+        self.v_ey = float(ref._v_ey[0, 0])
+        self.disturbance = 0.0
+        self.speed = 0.0
+        self.reset(0.0)
 
-    def reset(self, position: float, speed: float = 0.0) -> None:
+    def reset(self, position: float, speed: float = 0.0, disturbance: float = 0.0) -> None:
         self.y_hat = position
-        self.x1_hat = speed
-        self.w = 0.0
+        self.v_hat = speed
+        self.d_hat = disturbance
+        self.w2 = self.w3 = 0.0
         self.e_y = 0.0
+        self.speed = speed
+        self.disturbance = disturbance
 
     def propagate(self, accel: float) -> None:
-        """Advance the observer from k to k + 1 with the input applied over the period."""
+        """Advance the observer from k to k + 1 with the known input held over the period."""
         e_y = self.e_y
-        w = self.w
-        v_hat = self.v_ey * e_y - self.f12 * w
-        y_hat = self.y_hat
-        x1 = self.x1_hat
-        self.y_hat = self.f11 * y_hat + self.f12 * x1 + self.g1 * accel - v_hat
-        self.x1_hat = self.f21 * y_hat + self.f22 * x1 + self.g2 * accel + self.gain * v_hat
-        self.w = self.p * w + self.w_in * e_y
+        w2, w3 = self.w2, self.w3
+        v_inj = self.v_ey * e_y - self.f12 * w2 - self.f13 * w3
+        y, v, d = self.y_hat, self.v_hat, self.d_hat
+        self.y_hat = self.f11 * y + self.f12 * v + self.f13 * d + self.g1 * accel - v_inj
+        self.v_hat = self.f21 * y + self.f22 * v + self.f23 * d + self.g2 * accel + self.l2 * v_inj
+        self.d_hat = self.f31 * y + self.f32 * v + self.f33 * d + self.g3 * accel + self.l3 * v_inj
+        self.w2 = self.p22 * w2 + self.p23 * w3 + self.w2_in * e_y
+        self.w3 = self.p32 * w2 + self.p33 * w3 + self.w3_in * e_y
 
     def correct(self, position: float) -> float:
-        """Take the measured position y_k; return the speed estimate at k."""
+        """Take the measured position y_k; return the speed estimate at k (d in ``disturbance``)."""
         e_y = position - self.y_hat
         self.e_y = e_y
-        return self.x1_hat + self.w - self.gain * e_y
+        self.speed = self.v_hat + self.w2 - self.l2 * e_y
+        self.disturbance = self.d_hat + self.w3 - self.l3 * e_y
+        return self.speed
 
 
 # -- step-by-step observer (23)-(26) --------------------------------------------

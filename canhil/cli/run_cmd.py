@@ -7,9 +7,9 @@ import sys
 from pathlib import Path
 
 from canhil.cli.common import add_bus_arguments, parse_params
-from canhil.rtrun import run_realtime
 from canhil.faults import parse_faults
 from canhil.report import failures, verdict_table, write_json, write_junit
+from canhil.rtrun import run_realtime
 from canhil.scenario import RunConfig, RunResult, select
 
 

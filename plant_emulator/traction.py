@@ -438,6 +438,17 @@ class TractionVehicle:
         self._vf = p.slip_speed_floor_m_s
         self._hmax = p.max_substep_s
         self._umin = p.spark_multiplier_min
+        # constants of the hot path
+        self._inv_m = 1.0 / self._m
+        self._cd_m = self._cd / self._m
+        self._kg_jw = self._Kg / self._Jw
+        self._r_jw = self._r / self._Jw
+        self._bw_jw = self._Bw / self._Jw
+        self._kg2ct_jw = self._Kg * self._Kg * self._CT / self._Jw
+        self._inv_je = 1.0 / self._Je
+        self._n0 = MAP_SPEEDS_RPM[0] / RPM
+        self._inv_dn = RPM / (MAP_SPEEDS_RPM[1] - MAP_SPEEDS_RPM[0])
+        self._last = float(len(MAP_SPEEDS_RPM) - 1)
         self.t_ns = 0
         self._time_s = 0.0
         v0 = p.initial_speed_m_s
@@ -517,69 +528,107 @@ class TractionVehicle:
         ]
 
     def _ros2_step(self, x: list[float], h: float) -> list[float]:
-        """One ROS2 step of length ``h`` with the tire Jacobian of the ``(V, w)`` block."""
+        """One ROS2 step of length ``h`` with the tire Jacobian of the ``(V, w)`` block.
+
+        ``(I - gamma h A) k1 = f(x)``, ``(I - gamma h A) k2 = f(x + h k1) - 2 k1``,
+        ``x <- x + h (3 k1 + k2)/2``, with ``A`` the Jacobian of the tire force
+        (and drag, wheel damping) in the ``(V, w)`` rows and columns, zero
+        elsewhere: second order for any ``A`` (a W-method), L-stable for the
+        stiff slip mode. Written out in scalars: this is the hot path.
+        """
         v, w, psi, n, dist = x
-        r, N, m, Jw, Kg = self._r, self._N, self._m, self._Jw, self._Kg
+        r, N, vf = self._r, self._N, self._vf
         c1, c2, c3 = self._c1, self._c2, self._c3
-        KT, CT, cd = self._KT, self._CT, self._cd
+        KT, CT, Kg = self._KT, self._CT, self._Kg
+        inv_m, cd_m = self._inv_m, self._cd_m
+        kg_jw, r_jw, bw_jw = self._kg_jw, self._r_jw, self._bw_jw
+        inv_je, be = self._inv_je, self._Be
         u = self.spark_multiplier
         column = self._column
-        at = self._map.at
+        n0, inv_dn, last = self._n0, self._inv_dn, self._last
+        exp = math.exp
         # stage 1: f(x) and the Jacobian of the tire block
         rw = r * w
-        arw, av = abs(rw), abs(v)
-        vf = self._vf
+        arw = rw if rw >= 0 else -rw
+        av = v if v >= 0 else -v
         if arw >= av and arw >= vf:
-            den, lam_w, lam_v = arw, r * v / (rw * rw) if rw else 0.0, -1.0 / arw
+            lam = (rw - v) / arw
+            lam_w, lam_v = r * v / (rw * rw), -1.0 / arw
         elif av >= vf:
-            den, lam_w, lam_v = av, r / av, -rw / (v * av)
+            lam = (rw - v) / av
+            lam_w, lam_v = r / av, -rw / (v * av)
         else:
-            den, lam_w, lam_v = vf, r / vf, -1.0 / vf
-        lam = (rw - v) / den
+            lam = (rw - v) / vf
+            lam_w, lam_v = r / vf, -1.0 / vf
         if lam > 1.0:
             lam, lam_w, lam_v = 1.0, 0.0, 0.0
         elif lam < -1.0:
             lam, lam_w, lam_v = -1.0, 0.0, 0.0
-        a = lam if lam >= 0 else -lam
-        e = math.exp(-c2 * a)
-        mu = c1 * (1.0 - e) - c3 * a
-        force = N * (mu if lam >= 0 else -mu)
+        if lam >= 0:
+            e = exp(-c2 * lam)
+            force = N * (c1 * (1.0 - e) - c3 * lam)
+        else:
+            e = exp(c2 * lam)
+            force = -N * (c1 * (1.0 - e) + c3 * lam)
         slope = N * (c1 * c2 * e - c3)
         shaft = KT * psi + CT * (n - Kg * w)
-        f0 = (force - cd * v * av) / m
-        f1 = (Kg * shaft - r * force - self._Bw * w) / Jw
+        pos = (n - n0) * inv_dn
+        if pos <= 0.0:
+            torque = column[0]
+        elif pos >= last:
+            torque = column[-1]
+        else:
+            i = int(pos)
+            torque = column[i] + (column[i + 1] - column[i]) * (pos - i)
+        f0 = force * inv_m - cd_m * v * av
+        f1 = kg_jw * shaft - r_jw * force - bw_jw * w
         f2 = n - Kg * w
-        f3 = (u * at(column, n) - shaft - self._Be * n) / self._Je
-        j11 = (slope * lam_v - 2.0 * cd * av) / m
-        j12 = slope * lam_w / m
-        j21 = -r * slope * lam_v / Jw
-        j22 = (-r * slope * lam_w - Kg * Kg * CT - self._Bw) / Jw
+        f3 = (u * torque - shaft - be * n) * inv_je
         gh = GAMMA * h
-        w11, w12, w21, w22 = 1.0 - gh * j11, -gh * j12, -gh * j21, 1.0 - gh * j22
+        w11 = 1.0 - gh * (slope * lam_v * inv_m - 2.0 * cd_m * av)
+        w12 = -gh * slope * lam_w * inv_m
+        w21 = gh * r_jw * slope * lam_v
+        w22 = 1.0 + gh * (r_jw * slope * lam_w + self._kg2ct_jw + bw_jw)
         inv_det = 1.0 / (w11 * w22 - w12 * w21)
         k10 = (w22 * f0 - w12 * f1) * inv_det
         k11 = (w11 * f1 - w21 * f0) * inv_det
-        k12, k13 = f2, f3
         # stage 2: f(x + h k1)
-        v2, w2, psi2, n2 = v + h * k10, w + h * k11, psi + h * k12, n + h * k13
+        v2, w2, psi2, n2 = v + h * k10, w + h * k11, psi + h * f2, n + h * f3
         rw2 = r * w2
-        den2 = max(abs(rw2), abs(v2), vf)
-        lam2 = (rw2 - v2) / den2
-        lam2 = 1.0 if lam2 > 1.0 else (-1.0 if lam2 < -1.0 else lam2)
-        a2 = lam2 if lam2 >= 0 else -lam2
-        mu2 = c1 * (1.0 - math.exp(-c2 * a2)) - c3 * a2
-        force2 = N * (mu2 if lam2 >= 0 else -mu2)
-        shaft2 = KT * psi2 + CT * (n2 - Kg * w2)
-        g0 = (force2 - cd * v2 * abs(v2)) / m - 2.0 * k10
-        g1 = (Kg * shaft2 - r * force2 - self._Bw * w2) / Jw - 2.0 * k11
+        den = rw2 if rw2 >= 0 else -rw2
+        av2 = v2 if v2 >= 0 else -v2
+        if av2 > den:
+            den = av2
+        if vf > den:
+            den = vf
+        lam = (rw2 - v2) / den
+        if lam >= 0:
+            if lam > 1.0:
+                lam = 1.0
+            force = N * (c1 * (1.0 - exp(-c2 * lam)) - c3 * lam)
+        else:
+            if lam < -1.0:
+                lam = -1.0
+            force = -N * (c1 * (1.0 - exp(c2 * lam)) + c3 * lam)
+        shaft = KT * psi2 + CT * (n2 - Kg * w2)
+        pos = (n2 - n0) * inv_dn
+        if pos <= 0.0:
+            torque = column[0]
+        elif pos >= last:
+            torque = column[-1]
+        else:
+            i = int(pos)
+            torque = column[i] + (column[i + 1] - column[i]) * (pos - i)
+        g0 = force * inv_m - cd_m * v2 * av2 - 2.0 * k10
+        g1 = kg_jw * shaft - r_jw * force - bw_jw * w2 - 2.0 * k11
         k20 = (w22 * g0 - w12 * g1) * inv_det
         k21 = (w11 * g1 - w21 * g0) * inv_det
-        k22 = n2 - Kg * w2 - 2.0 * k12
-        k23 = (u * at(column, n2) - shaft2 - self._Be * n2) / self._Je - 2.0 * k13
-        # the distance is a plain quadrature of V (same weights)
-        return [v + h * (1.5 * k10 + 0.5 * k20), w + h * (1.5 * k11 + 0.5 * k21),
-                psi + h * (1.5 * k12 + 0.5 * k22), n + h * (1.5 * k13 + 0.5 * k23),
-                dist + h * 0.5 * (v + v + h * (1.5 * k10 + 0.5 * k20))]
+        k22 = n2 - Kg * w2 - 2.0 * f2
+        k23 = (u * torque - shaft - be * n2) * inv_je - 2.0 * f3
+        dv = h * (1.5 * k10 + 0.5 * k20)
+        # the distance: trapezoidal quadrature of V over the step
+        return [v + dv, w + h * (1.5 * k11 + 0.5 * k21), psi + h * (1.5 * f2 + 0.5 * k22),
+                n + h * (1.5 * f3 + 0.5 * k23), dist + h * v + 0.5 * h * dv]
 
     def advance_to(self, t_ns: int) -> None:
         """Integrate up to the absolute time ``t_ns`` (no-op for a time not in the future)."""

@@ -29,7 +29,7 @@ def test_fast_blf_equals_python_can_writer(tmp_path: Path) -> None:
     fast = list(can.BLFReader(str(tmp_path / "fast.blf")))
     ref = list(can.BLFReader(str(tmp_path / "ref.blf")))
     assert len(fast) == len(ref) == len(frames)
-    for a, b, (t, f) in zip(fast, ref, frames, strict=True):
+    for a, b, (t, _frame) in zip(fast, ref, frames, strict=True):
         assert (a.arbitration_id, bytes(a.data), a.is_extended_id, a.channel, a.dlc) == \
                (b.arbitration_id, bytes(b.data), b.is_extended_id, b.channel, b.dlc)
         # the fast path stores the exact virtual nanoseconds

@@ -66,3 +66,62 @@ def write_junit(groups: Sequence[Sequence[RunResult]], path: Path) -> None:
             fail.text = "\n".join(failed)
     path.parent.mkdir(parents=True, exist_ok=True)
     ET.ElementTree(suite).write(path, encoding="unicode", xml_declaration=True)
+
+
+def write_index(groups: Sequence[Sequence[RunResult]], out_dir: Path, descriptions: dict[str, str],
+                title: str = "canhil run") -> Path:
+    """One static page for the whole run: the verdict table, each scenario beside its baselines, plots inline."""
+    import html
+    import os
+
+    def esc(x: object) -> str:
+        return html.escape(str(x))
+
+    passed = sum(1 for g in groups if g[0].passed)
+    parts = [
+        "<!doctype html><html><head><meta charset='utf-8'>",
+        f"<title>{esc(title)}</title>",
+        "<style>body{font-family:system-ui,sans-serif;margin:2em;max-width:1200px}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:4px 8px;text-align:left}"
+        "th{background:#f3f3f3}.PASS{color:#060;font-weight:bold}.FAIL{color:#b00;font-weight:bold}"
+        "img{max-width:100%;border:1px solid #ddd;margin:4px 0}code{background:#f6f6f6}</style></head><body>",
+        f"<h1>{esc(title)}</h1><p>{passed} of {len(groups)} scenarios passed.</p>",
+        "<table><tr><th>scenario</th><th>verdict</th><th>controller</th><th>description</th></tr>",
+    ]
+    for g in groups:
+        m = g[0]
+        verdict = "PASS" if m.passed else "FAIL"
+        parts.append(f"<tr><td><a href='#{esc(m.scenario)}'>{esc(m.scenario)}</a></td>"
+                     f"<td class='{verdict}'>{verdict}</td><td>{esc(m.controller)}</td>"
+                     f"<td>{esc(descriptions.get(m.scenario, ''))}</td></tr>")
+    parts.append("</table>")
+    for g in groups:
+        m = g[0]
+        parts.append(f"<h2 id='{esc(m.scenario)}'>{esc(m.scenario)}</h2>")
+        parts.append(f"<p>{esc(descriptions.get(m.scenario, ''))}</p>")
+        header = "".join(f"<th>{esc(r.controller)}{' (under test)' if k == 0 else ' (baseline)'}</th>"
+                         for k, r in enumerate(g))
+        parts.append(f"<table><tr><th>verdict</th><th>limit</th>{header}</tr>")
+        for k, v in enumerate(m.verdicts):
+            cells = []
+            for r in g:
+                if k < len(r.verdicts):
+                    rv = r.verdicts[k]
+                    cls = "PASS" if rv.passed else "FAIL"
+                    cells.append(f"<td class='{cls}'>{rv.measured:.4g} {esc(rv.unit)}</td>")
+                else:
+                    cells.append("<td>-</td>")
+            parts.append(f"<tr><td>{esc(v.name)}</td><td>{esc(v.comparison)} {v.limit:.4g} {esc(v.unit)}</td>"
+                         f"{''.join(cells)}</tr>")
+        parts.append("</table>")
+        for r in g:
+            log = os.path.relpath(r.log_path, out_dir)
+            parts.append(f"<p>{esc(r.controller)}: log <code>{esc(log)}</code>, "
+                         f"{r.sim_s:g} s simulated in {r.wall_s:.2f} s</p>")
+            for plot in r.plots:
+                parts.append(f"<img src='{esc(os.path.relpath(plot, out_dir))}' alt='{esc(plot.name)}'>")
+    parts.append("</body></html>")
+    path = out_dir / "index.html"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(parts))
+    return path

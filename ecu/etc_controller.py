@@ -10,7 +10,7 @@ on the approximate model (63).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -84,6 +84,28 @@ class EtcSmcGains:
     """Estimate a lumped constant acceleration d with the plate speed (n = 3) and cancel it."""
     disturbance_share: float = 1.0
     """Weight of the O(T²) disturbance estimate (17) in the current layer (0: off)."""
+
+
+    @classmethod
+    def for_period(cls, period_s: float, **overrides: float) -> EtcSmcGains:
+        """Defaults (tuned at 1 ms) adapted to another ECU period.
+
+        The poles keep their time constants (p → p^(T/1 ms)); above 1 ms the
+        loop gains shrink with the longer hold so that the sampled loop stays
+        stable (C1 ∝ r^−½, q ∝ r^−¾, k ∝ r^−1.4 with r = T/1 ms): slower, but no
+        limit cycle, at the long periods of a robustness sweep.
+        """
+        base = cls()
+        ratio = period_s / 1e-3
+        values: dict[str, float] = {
+            "observer_pole": base.observer_pole ** ratio,
+            "current_pole": base.current_pole ** ratio,
+        }
+        if ratio > 1.0:
+            values.update(c1=base.c1 * ratio**-0.5, reach=base.reach * ratio**-0.75,
+                          k_surface=base.k_surface * ratio**-1.4)
+        values.update(overrides)
+        return replace(base, **values)
 
 
 class _PlateModel:
@@ -191,7 +213,7 @@ class EtcSlidingModeController:
                  gains: EtcSmcGains | None = None) -> None:
         self.nominal = nominal or EtcNominal()
         self.timing = timing or EtcTiming()
-        self.gains = gains or EtcSmcGains()
+        self.gains = gains or EtcSmcGains.for_period(self.timing.period_s)
         g = self.gains
         self.model = _PlateModel(self.nominal, self.timing, g.observer_pole,
                                  g.disturbance_observer)

@@ -344,11 +344,103 @@ def _gather(b: np.ndarray, first: np.ndarray, width: int) -> np.ndarray:
     return b[idx]
 
 
-def _next_at_or_after(positions: np.ndarray, at: np.ndarray, k: int = 0) -> np.ndarray:
-    """The ``k``-th element of sorted ``positions`` that is ``>= at`` (a huge sentinel if none)."""
-    j = np.searchsorted(positions, at) + k
-    padded = np.concatenate([positions, np.full(k + 1, np.iinfo(np.int64).max // 2, np.int64)])
-    return padded[j]
+_MIN_GROUP = 16
+"""Lines of one width needed to parse them as a matrix (fewer go line by line)."""
+_DIGIT_WEIGHTS = [np.array([10.0 ** (k - 1 - j) for j in range(k)]) for k in range(19)]
+
+
+def _template_of(row: bytes) -> tuple[int, int, int, int, int, int, bool, bool] | None:
+    """Delimiter columns of a candump line: (dot, close, space2, hash, data_end, end, direction, cr)."""
+    end = len(row) - 1  # the newline
+    cr = end > 0 and row[end - 1] == 13
+    if cr:
+        end -= 1
+    if not row.startswith(b"("):
+        return None
+    close = row.find(b")")
+    if close < 0 or row[close + 1:close + 2] != b" ":
+        return None
+    dot = row.find(b".", 0, close)
+    space2 = row.find(b" ", close + 2)
+    if space2 < 0:
+        return None
+    hash_ = row.find(b"#", space2)
+    if hash_ < 0:
+        return None
+    direction = end >= 2 and row[end - 2] == 32 and row[end - 1] in b"RTrt"
+    data_end = end - 2 if direction else end
+    n_int, n_frac = dot - 1, close - dot - 1
+    n_id, n_data = hash_ - space2 - 1, data_end - hash_ - 1
+    if dot < 2 or n_frac < 0 or n_int + n_frac > 17 or space2 <= close + 2:
+        return None
+    if not 1 <= n_id <= 8 or n_data < 0 or n_data > 16 or n_data % 2:
+        return None
+    return dot, close, space2, hash_, data_end, end, direction, cr
+
+
+def _parse_template(rows: np.ndarray) -> tuple[FrameChunk | None, np.ndarray]:
+    """Parse ``(n, width)`` candump lines of one layout; returns the frames and which rows fit.
+
+    Every byte of a fitting row is checked: delimiters at their columns,
+    digits, hexadecimal id and data, a printable channel name.
+    """
+    n, width = rows.shape
+    template = None
+    for probe in range(min(n, 4)):
+        template = _template_of(rows[probe * (n // 4 if n >= 4 else 1)].tobytes())
+        if template is not None:
+            break
+    if template is None:
+        return None, np.zeros(n, bool)
+    dot, close, space2, hash_, data_end, end, direction, cr = template
+    ok = (rows[:, 0] == 40) & (rows[:, dot] == 46) & (rows[:, close] == 41) & (rows[:, close + 1] == 32)
+    ok &= rows[:, space2] == 32
+    ok &= rows[:, hash_] == 35
+    if direction:
+        last = rows[:, end - 1] | np.uint8(0x20)
+        ok &= (rows[:, end - 2] == 32) & ((last == 114) | (last == 116))
+    if cr:
+        ok &= rows[:, end] == 13
+    channel = rows[:, close + 2:space2]
+    ok &= ((channel > 32) & (channel < 127)).all(1)
+    # timestamp: all its digits as one integer, exact below 2**53, then one division
+    n_frac = close - dot - 1
+    digits = np.concatenate([rows[:, 1:dot], rows[:, dot + 1:close]], axis=1) - np.uint8(48)
+    ok &= (digits <= 9).all(1)
+    total = digits.astype(np.float64) @ _DIGIT_WEIGHTS[digits.shape[1]]
+    ok &= total < _MAX_EXACT
+    timestamp = total / _POW10F[n_frac]
+    # identifier
+    nib = _HEX[rows[:, space2 + 1:hash_]]
+    ok &= (nib != 255).all(1)
+    can_id = np.zeros(n, np.uint32)
+    for j in range(nib.shape[1]):
+        can_id = (can_id << np.uint32(4)) | (nib[:, j] & np.uint8(15))
+    # data
+    n_bytes = (data_end - hash_ - 1) // 2
+    payload = np.zeros((n, 8), np.uint8)
+    if n_bytes:
+        hexdata = _HEX[rows[:, hash_ + 1:data_end]]
+        ok &= (hexdata != 255).all(1)
+        payload[:, :n_bytes] = (hexdata[:, 0::2] << 4) | (hexdata[:, 1::2] & np.uint8(15))
+    if not ok.all():
+        timestamp, can_id, payload = timestamp[ok], can_id[ok], payload[ok]
+    m = timestamp.shape[0]
+    chunk = FrameChunk(
+        timestamp, can_id & np.uint32(ID_MASK), np.full(m, hash_ - space2 - 1 > 3),
+        np.full(m, n_bytes, np.uint8), np.full(m, n_bytes, np.uint8), payload, np.zeros(m, bool),
+        np.zeros(m, bool), np.zeros(m, bool), np.zeros(m, np.int64), "line",
+    )
+    err = ((can_id & CAN_ERR_FLAG) != 0) & ((can_id & CAN_ERR_BUSERROR) != 0)
+    if err.any():
+        # python-can: Message(timestamp=t, is_error_frame=True), nothing else
+        chunk.is_error[err] = True
+        chunk.arbitration_id[err] = 0
+        chunk.is_extended[err] = True
+        chunk.dlc[err] = 0
+        chunk.length[err] = 0
+        chunk.data[err] = 0
+    return chunk, ok
 
 
 class CandumpReader:
@@ -398,109 +490,56 @@ class CandumpReader:
             self.progress(self.tell())
 
     def _parse_block(self, block: bytes, line0: int) -> FrameChunk:
+        """The frames of whole lines ``block`` (ends with a newline); line ``line0`` first."""
         b = np.frombuffer(block, np.uint8)
-        nl = np.flatnonzero(b == 10)
-        n = nl.shape[0]
-        starts = np.empty(n, np.int64)
-        starts[0] = 0
-        starts[1:] = nl[:-1] + 1
-        ends = nl.astype(np.int64)
-        nonempty = ends > starts
-        ends -= nonempty & (b[np.maximum(ends - 1, 0)] == 13)
-        length = ends - starts
-        blank = length == 0
-        # trailing " R" / " T" (direction)
-        last = b[np.maximum(ends - 1, 0)]
-        has_dir = (length >= 2) & (b[np.maximum(ends - 2, 0)] == 32) & (
-            (last == 82) | (last == 84) | (last == 114) | (last == 116))
-        ends2 = ends - 2 * has_dir
-        fast = ~blank & (b[np.minimum(starts, b.shape[0] - 1)] == 40)  # "("
-        sp = np.flatnonzero(b == 32)
-        sp1 = _next_at_or_after(sp, starts)
-        sp2 = _next_at_or_after(sp, starts, 1)
-        sp3 = _next_at_or_after(sp, starts, 2)
-        fast &= (sp2 < ends2) & (sp3 >= ends2) & (sp1 > starts + 2)
-        sp1c = np.where(fast, sp1, 1)
-        fast &= b[sp1c - 1] == 41  # ")"
-        hashes = np.flatnonzero(b == 35)
-        h1 = _next_at_or_after(hashes, sp2)
-        h2 = _next_at_or_after(hashes, sp2, 1)
-        fast &= (h1 < ends2) & (h2 >= ends2)
-        dots = np.flatnonzero(b == 46)
-        d1 = _next_at_or_after(dots, starts)
-        d2 = _next_at_or_after(dots, starts, 1)
-        ts_end = sp1 - 1
-        fast &= (d1 < ts_end) & (d2 >= ts_end)
-        nint = d1 - starts - 1
-        nfrac = ts_end - d1 - 1
-        nid = h1 - sp2 - 1
-        ndata = ends2 - h1 - 1
-        fast &= (nint >= 1) & (nfrac >= 0) & (nint + nfrac <= 17)
-        fast &= (nid >= 1) & (nid <= 8) & (ndata >= 0) & (ndata <= 16) & (ndata % 2 == 0)
-        idx = np.flatnonzero(fast)
-        # timestamps: integer and fraction digits, exact when below 2**53
-        nint_f, nfrac_f = nint[idx], nfrac[idx]
-        wi = int(nint_f.max()) if idx.size else 1
-        wf = max(int(nfrac_f.max()) if idx.size else 0, 1)
-        gi = _gather(b, d1[idx] - wi, wi) - np.uint8(48)
-        vi = np.arange(wi) >= (wi - nint_f)[:, None]
-        gf = _gather(b, ts_end[idx] - wf, wf) - np.uint8(48)
-        vf = np.arange(wf) >= (wf - nfrac_f)[:, None]
-        bad = ((gi > 9) & vi).any(1) | ((gf > 9) & vf).any(1)
-        gi = np.where(vi, gi, 0).astype(np.int64)
-        gf = np.where(vf, gf, 0).astype(np.int64)
-        int_part = gi @ _POW10[wi - 1::-1]
-        frac_part = gf @ _POW10[wf - 1::-1]
-        nfrac_c = np.minimum(nfrac_f, 17)
-        total = int_part * _POW10[nfrac_c] + frac_part
-        bad |= (total >= _MAX_EXACT) | (total < 0)
-        timestamp = total.astype(np.float64) / _POW10F[nfrac_c]
-        # identifier
-        gid = _HEX[_gather(b, h1[idx] - 8, 8)]
-        vid = np.arange(8) >= (8 - nid[idx])[:, None]
-        bad |= ((gid == 255) & vid).any(1)
-        gid = np.where(vid, gid, 0).astype(np.uint32)
-        can_id = (gid << (np.arange(7, -1, -1, dtype=np.uint32) * 4)).sum(1, dtype=np.uint32)
-        # data
-        gd = _HEX[_gather(b, h1[idx] + 1, 16)]
-        vd = np.arange(16) < ndata[idx][:, None]
-        bad |= ((gd == 255) & vd).any(1)
-        gd = np.where(vd, gd, 0)
-        payload = (gd[:, 0::2] << 4) | gd[:, 1::2]
-        good = ~bad
-        fidx = idx[good]
-        # everything else: the per-line parser
-        slow = np.flatnonzero(~blank)
-        if fidx.size:
-            is_fast = np.zeros(n, bool)
-            is_fast[fidx] = True
-            slow = slow[~is_fast[slow]]
-        rows = _RowBuffer("line")
-        for i in slow.tolist():
-            lineno = line0 + i
-            raw_line = block[starts[i]:ends[i] + 1]
-            self._slow_line(raw_line, lineno, rows)
-        nf = fidx.size
-        fast_chunk = FrameChunk(
-            timestamp[good], can_id[good] & np.uint32(ID_MASK), nid[idx][good] > 3,
-            (ndata[idx][good] // 2).astype(np.uint8), (ndata[idx][good] // 2).astype(np.uint8),
-            np.ascontiguousarray(payload[good]), np.zeros(nf, bool), np.zeros(nf, bool),
-            np.zeros(nf, bool), (line0 + fidx).astype(np.int64), "line",
-        )
-        err = ((can_id[good] & CAN_ERR_FLAG) != 0) & ((can_id[good] & CAN_ERR_BUSERROR) != 0)
-        if err.any():
-            # python-can: Message(timestamp=t, is_error_frame=True), nothing else
-            fast_chunk.is_error[err] = True
-            fast_chunk.arbitration_id[err] = 0
-            fast_chunk.is_extended[err] = True
-            fast_chunk.dlc[err] = 0
-            fast_chunk.length[err] = 0
-            fast_chunk.data[err] = 0
-        if not len(rows):
-            return fast_chunk
-        merged = concat_chunks([fast_chunk, rows.chunk()])
-        order = np.argsort(merged.where, kind="stable")
-        return merged.take(order)
+        width = block.find(b"\n") + 1
+        groups: list[tuple[np.ndarray, np.ndarray]] = []  # (line indices, (n, width) rows)
+        rest: list[np.ndarray] = []
+        if len(block) % width == 0 and (b[width - 1::width] == 10).all():
+            n = len(block) // width
+            starts = np.arange(n, dtype=np.int64) * width
+            groups.append((np.arange(n), b.reshape(n, width)))
+        else:
+            nl = np.flatnonzero(b == 10)
+            n = nl.shape[0]
+            starts = np.empty(n, np.int64)
+            starts[0] = 0
+            starts[1:] = nl[:-1] + 1
+            widths = nl - starts + 1
+            values, counts = np.unique(widths, return_counts=True)
+            for w, c in zip(values.tolist(), counts.tolist(), strict=True):
+                idx = np.flatnonzero(widths == w)
+                if c >= _MIN_GROUP and w > 1:
+                    rows = np.lib.stride_tricks.sliding_window_view(b, w)[starts[idx]]
+                    groups.append((idx, rows))
+                else:
+                    rest.append(idx)
+        parts: list[FrameChunk] = []
+        for idx, rows in groups:
+            chunk, ok = _parse_template(rows)
+            if chunk is not None:
+                chunk.where = (line0 + idx[ok]).astype(np.int64)
+                parts.append(chunk)
+                if not ok.all():
+                    rest.append(idx[~ok])
+            else:
+                rest.append(idx)
+        if rest:
+            slow = np.sort(np.concatenate(rest))
+            buf = _RowBuffer("line")
+            ends = np.empty(n, np.int64)
+            ends[:-1] = starts[1:]
+            ends[-1] = len(block)
+            for i in slow.tolist():
+                self._slow_line(block[starts[i]:ends[i]], line0 + i, buf)
+            if len(buf):
+                parts.append(buf.chunk())
+        if not parts:
+            return empty_chunk()
+        merged = concat_chunks(parts)
+        if len(parts) > 1:
+            merged = merged.take(np.argsort(merged.where, kind="stable"))
+        return merged
 
     def _slow_line(self, raw_line: bytes, lineno: int, rows: _RowBuffer) -> None:
         where = f"{lineno}"

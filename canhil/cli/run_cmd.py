@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
 from canhil.cli.common import add_bus_arguments, parse_params
+from canhil.errors import UserError
 from canhil.faults import parse_faults
-from canhil.report import failures, verdict_table, write_json, write_junit
+from canhil.report import failures, verdict_table, write_index, write_json, write_junit
 from canhil.rtrun import run_realtime
 from canhil.scenario import RunConfig, RunResult, select
+from canhil.sweep import cases, parse_sweep, run_dask, run_local, table, timed, write_csv
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -28,10 +31,42 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_bus_arguments(p)
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="with --realtime: SCHED_FIFO priority of the three processes")
+    sweep = p.add_argument_group("sweeps (robustness campaigns)")
+    sweep.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
+                       help="vary a parameter (or seed, controller, drop_rate, faults); repeat for a grid; "
+                            "a:b:n gives n values from a to b")
+    sweep.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="local worker processes")
+    sweep.add_argument("--dask", default=None, metavar="ADDRESS",
+                       help="submit the cases to this Dask distributed scheduler instead")
     p.set_defaults(func=run)
 
 
+def run_sweep(args: argparse.Namespace) -> int:
+    if len(args.scenarios) != 1:
+        raise UserError("--sweep runs one scenario: name it")
+    if args.realtime:
+        raise UserError("--sweep runs in virtual time; drop --realtime")
+    scenario = select(args.scenarios)[0].name
+    all_cases = cases(parse_sweep(args.sweep))
+    base = {"seed": args.seed, "params": parse_params(args.param), "bitrate": args.bitrate or 500_000,
+            "faults": args.faults, "controller": args.controller}
+    if args.dask:
+        results, wall = timed(lambda: run_dask(scenario, all_cases, base, args.dask))
+    else:
+        results, wall = timed(lambda: run_local(scenario, all_cases, base, args.jobs))
+    print(table(results))
+    path = args.out / scenario / "sweep.csv"
+    write_csv(results, path)
+    passed = sum(1 for r in results if r["passed"])
+    where = f"dask {args.dask}" if args.dask else f"{args.jobs} local processes"
+    print(f"\n{len(results)} cases on {where} in {wall:.1f} s; {path}")
+    print(f"{passed} passed, {len(results) - passed} failed")
+    return 0 if passed == len(results) else 1
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.sweep:
+        return run_sweep(args)
     scenarios = select(args.scenarios)
     if args.bitrate is None:
         args.bitrate = 500_000
@@ -65,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
         print("\n" + failed)
     if args.junit is not None:
         write_junit(groups, args.junit)
+    index = write_index(groups, args.out, {s.name: s.description for s in scenarios})
+    print(f"report: {index}", file=sys.stderr)
     passed = sum(1 for g in groups if g[0].passed)
     print(f"\n{passed} passed, {len(groups) - passed} failed")
     return 0 if passed == len(groups) else 1

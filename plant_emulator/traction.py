@@ -794,3 +794,25 @@ def holding_multiplier(surface: str, throttle_deg: float, vehicle_speed_m_s: flo
     authority = peak_hold_authority(surface, throttle_deg, vehicle_speed_m_s, params,
                                     gear_ratio=gear_ratio)
     return authority.multiplier if authority.feasible else None
+
+
+def peak_hold_throttle_range(surface: str, vehicle_speed_m_s: float,
+                             params: TractionParams | None = None, *,
+                             gear_ratio: float | None = None,
+                             step_deg: float = 0.1) -> tuple[float, float] | None:
+    """Throttle angles for which a constant multiplier in ``[u_min, 1]`` holds the peak.
+
+    Scans ``Theta`` over the map's range (``step_deg``) with
+    :func:`peak_hold_authority`; returns ``(lowest, highest)`` feasible angle,
+    or ``None`` when no throttle works at this speed. The feasible set is an
+    interval because ``T_e`` rises with ``Theta``.
+    """
+    p = params if params is not None else TractionParams()
+    feasible = [
+        theta for theta in np.arange(MAP_THROTTLES_DEG[0], MAP_THROTTLES_DEG[-1] + 1e-9, step_deg)
+        if peak_hold_authority(surface, float(theta), vehicle_speed_m_s, p,
+                               gear_ratio=gear_ratio).feasible
+    ]
+    if not feasible:
+        return None
+    return float(feasible[0]), float(feasible[-1])

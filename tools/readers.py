@@ -346,7 +346,6 @@ def _gather(b: np.ndarray, first: np.ndarray, width: int) -> np.ndarray:
 
 _MIN_GROUP = 16
 """Lines of one width needed to parse them as a matrix (fewer go line by line)."""
-_DIGIT_WEIGHTS = [np.array([10.0 ** (k - 1 - j) for j in range(k)]) for k in range(19)]
 
 
 def _template_of(row: bytes) -> tuple[int, int, int, int, int, int, bool, bool] | None:
@@ -378,11 +377,65 @@ def _template_of(row: bytes) -> tuple[int, int, int, int, int, int, bool, bool] 
     return dot, close, space2, hash_, data_end, end, direction, cr
 
 
+_ASCII_ZERO = np.uint64(0x3030303030303030)
+_LOW_NIBBLES = np.uint64(0x0F0F0F0F0F0F0F0F)
+_HIGH_NIBBLES = np.uint64(0xF0F0F0F0F0F0F0F0)
+_ONES = np.uint64(0x0101010101010101)
+_BIT5 = np.uint64(0x2020202020202020)
+_SIX = np.uint64(0x0606060606060606)
+_HIGH_BITS = np.uint64(0x8080808080808080)
+_LOW_BYTES = np.uint64(0x00FF00FF00FF00FF)
+_LOW_HALVES = np.uint64(0x0000FFFF0000FFFF)
+
+
+def _swar_number(words: np.ndarray, base: int) -> np.ndarray:
+    """The values of 8 digits per uint64 word (first digit in the lowest byte), digits 0..base-1."""
+    u = np.uint64
+    v = ((words * u(base * 256 + 1)) >> u(8)) & _LOW_BYTES
+    v = ((v * u(base * base * 65536 + 1)) >> u(16)) & _LOW_HALVES
+    return (v * u(base ** 4 * (1 << 32) + 1)) >> u(32)
+
+
+def _swar_decimal(words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(digit values, every byte a decimal digit) of 8 ASCII characters per uint64 word."""
+    valid = ((words & _HIGH_NIBBLES) == _ASCII_ZERO) & (
+        (((words & _LOW_NIBBLES) + _SIX) & _HIGH_NIBBLES) == 0)
+    return words & _LOW_NIBBLES, valid
+
+
+def _swar_hex(words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(nibbles, every byte a hex digit) of 8 ASCII characters per uint64 word.
+
+    A character maps to ``(c & 15) + 9 * bit6``; it is a hex digit exactly when
+    that nibble is at most 15 and spells ``c`` back (with ``c``'s letter case).
+    """
+    u = np.uint64
+    nib = (words & _LOW_NIBBLES) + ((words >> u(6)) & _ONES) * u(9)
+    small = ((nib + u(0x7070707070707070)) & _HIGH_BITS) == 0
+    ge10 = ((nib + _SIX) >> u(4)) & _ONES
+    spelled = (nib + _ASCII_ZERO + ge10 * u(7)) | (words & _BIT5 & (ge10 * u(255)))
+    return nib, small & (spelled == words)
+
+
+def _padded_words(rows: np.ndarray, first: int, stop: int, width: int, right: bool) -> np.ndarray:
+    """Columns ``first:stop`` of ``rows`` in a ``width``-byte field padded with ASCII '0', as uint64 words."""
+    n = rows.shape[0]
+    buf = np.full((n, width), 0x30, np.uint8)
+    k = stop - first
+    if k:
+        if right:
+            buf[:, width - k:] = rows[:, first:stop]
+        else:
+            buf[:, :k] = rows[:, first:stop]
+    return buf.view("<u8")
+
+
 def _parse_template(rows: np.ndarray) -> tuple[FrameChunk | None, np.ndarray]:
     """Parse ``(n, width)`` candump lines of one layout; returns the frames and which rows fit.
 
     Every byte of a fitting row is checked: delimiters at their columns,
-    digits, hexadecimal id and data, a printable channel name.
+    decimal digits, hexadecimal id and data (SWAR arithmetic on 8 characters
+    per 64-bit word), a printable channel name.
     """
     n, width = rows.shape
     template = None
@@ -401,28 +454,35 @@ def _parse_template(rows: np.ndarray) -> tuple[FrameChunk | None, np.ndarray]:
         ok &= (rows[:, end - 2] == 32) & ((last == 114) | (last == 116))
     if cr:
         ok &= rows[:, end] == 13
-    channel = rows[:, close + 2:space2]
-    ok &= ((channel > 32) & (channel < 127)).all(1)
-    # timestamp: all its digits as one integer, exact below 2**53, then one division
-    n_frac = close - dot - 1
-    digits = np.concatenate([rows[:, 1:dot], rows[:, dot + 1:close]], axis=1) - np.uint8(48)
-    ok &= (digits <= 9).all(1)
-    total = digits.astype(np.float64) @ _DIGIT_WEIGHTS[digits.shape[1]]
-    ok &= total < _MAX_EXACT
-    timestamp = total / _POW10F[n_frac]
-    # identifier
-    nib = _HEX[rows[:, space2 + 1:hash_]]
-    ok &= (nib != 255).all(1)
-    can_id = np.zeros(n, np.uint32)
-    for j in range(nib.shape[1]):
-        can_id = (can_id << np.uint32(4)) | (nib[:, j] & np.uint8(15))
-    # data
+    for j in range(close + 2, space2):
+        ok &= (rows[:, j] - np.uint8(33)) < 94  # printable, no space
+    # timestamp: all its digits as one integer (exact below 2**53), then one division
+    n_int, n_frac = dot - 1, close - dot - 1
+    buf = np.full((n, 24), 0x30, np.uint8)
+    buf[:, 24 - n_frac - n_int:24 - n_frac] = rows[:, 1:dot]
+    if n_frac:
+        buf[:, 24 - n_frac:] = rows[:, dot + 1:close]
+    digits, valid = _swar_decimal(buf.view("<u8"))
+    ok &= valid[:, 0] & valid[:, 1] & valid[:, 2]
+    parts = _swar_number(digits, 10)
+    total = (parts[:, 0] * np.uint64(10 ** 16) + parts[:, 1] * np.uint64(10 ** 8) + parts[:, 2])
+    ok &= total < np.uint64(_MAX_EXACT)
+    timestamp = total.astype(np.float64) / _POW10F[n_frac]
+    # identifier: up to 8 hex digits, right-aligned in one word
+    nib, valid = _swar_hex(_padded_words(rows, space2 + 1, hash_, 8, right=True))
+    ok &= valid[:, 0]
+    can_id = _swar_number(nib[:, 0], 16).astype(np.uint32)
+    # data: up to 16 hex digits, left-aligned in two words
     n_bytes = (data_end - hash_ - 1) // 2
-    payload = np.zeros((n, 8), np.uint8)
     if n_bytes:
-        hexdata = _HEX[rows[:, hash_ + 1:data_end]]
-        ok &= (hexdata != 255).all(1)
-        payload[:, :n_bytes] = (hexdata[:, 0::2] << 4) | (hexdata[:, 1::2] & np.uint8(15))
+        nib, valid = _swar_hex(_padded_words(rows, hash_ + 1, data_end, 16, right=False))
+        ok &= valid[:, 0] & valid[:, 1]
+        pairs = ((nib & _LOW_BYTES) << np.uint64(4)) | ((nib >> np.uint64(8)) & _LOW_BYTES)
+        payload = np.ascontiguousarray(pairs.view(np.uint8)[:, 0::2])
+        if n_bytes < 8:
+            payload[:, n_bytes:] = 0
+    else:
+        payload = np.zeros((n, 8), np.uint8)
     if not ok.all():
         timestamp, can_id, payload = timestamp[ok], can_id[ok], payload[ok]
     m = timestamp.shape[0]

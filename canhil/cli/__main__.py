@@ -1,0 +1,7 @@
+"""``python -m canhil.cli``."""
+
+import sys
+
+from canhil.cli import main
+
+sys.exit(main())

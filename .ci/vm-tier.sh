@@ -77,17 +77,40 @@ for image in $(ls -1 /boot/vmlinuz-* 2>/dev/null | sort -V -r); do
 done
 if [ -z "$KERNEL" ]; then log "no kernel image with modules in /boot"; exit 1; fi
 
+# Python under software emulation is 20-40x slower than here, and every file
+# access over the VM's 9p share (no caching) is a round trip: exporting the venv
+# and its base Python as separate read-only shares and remounting them inside
+# with cache=loose makes a warm `import can` 3-4x faster.
+BASE_PREFIX="$("$VENV/bin/python" -c 'import sys; print(sys.base_prefix)')"
+FAST_DIRS=("$(realpath "$VENV")")
+case "$(realpath "$BASE_PREFIX")" in
+    /usr|/usr/*) ;;  # the system Python stays on the root share
+    *) FAST_DIRS+=("$(realpath "$BASE_PREFIX")") ;;
+esac
+RODIRS=()
+for dir in "${FAST_DIRS[@]}"; do RODIRS+=(--rodir "$dir=$dir"); done
+
 # Inside the guest only PATH, HOME, PWD and TERM come from virtme: set the rest here.
-# /tmp inside is a throw-away overlay over the host's /tmp; the checkout is shared read-write.
+# HOME (/root) is read-only there; /tmp is a throw-away overlay over the host's /tmp;
+# the checkout is shared read-write (so reports written there come back).
 INNER="set -e
+for dir in ${FAST_DIRS[*]}; do
+    tag=\$(awk -v d=\"\$dir\" '\$2 == d && \$3 == \"9p\" {print \$1}' /proc/mounts | tail -n 1)
+    if [ -n \"\$tag\" ] && umount \"\$dir\"; then
+        mount -t 9p -o ro,trans=virtio,version=9p2000.L,access=any,msize=524288,cache=loose \\
+            \"\$tag\" \"\$dir\"
+    fi
+done
 export PATH='$VENV/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin'
-export VIRTUAL_ENV='$VENV' CANHIL_REQUIRE_SOCKETCAN=1 PYTHONUNBUFFERED=1 LANG=C.UTF-8 HOME=/tmp
+export VIRTUAL_ENV='$VENV' CANHIL_REQUIRE_SOCKETCAN=1 PYTHONUNBUFFERED=1 LANG=C.UTF-8
+export HOME=/tmp/home MPLBACKEND=Agg
+mkdir -p \"\$HOME\"
 cd '$CHECKOUT'
 modprobe vcan
 ip link add dev vcan0 type vcan
 ip link set dev vcan0 mtu 16
 ip link set dev vcan0 up
-echo \"vm-tier: guest up after \$(cut -d' ' -f1 /proc/uptime) s (\$(uname -r), \$(nproc) CPUs)\" >&2
+echo \"vm-tier: guest up after \$(cut -d' ' -f1 /proc/uptime) s (\$(uname -r), \$(nproc) CPUs, clocksource \$(cat /sys/devices/system/clocksource/clocksource0/current_clocksource))\" >&2
 $TIER_CMD ${*:+$(printf '%q ' "$@")}"
 
 trap 'finish VM' EXIT
@@ -96,7 +119,8 @@ trap 'finish VM' EXIT
 set +e
 PATH="$VENV/bin:$PATH" timeout --kill-after=30 "$TIER_TIMEOUT" \
     vng --disable-kvm --run "$KERNEL" --memory "$VM_MEMORY" --cpus "$VM_CPUS" \
-        --rwdir "$CHECKOUT" --cwd "$CHECKOUT" --exec "$INNER" 2>&1 </dev/null | cat
+        --append "tsc=reliable" --rwdir "$CHECKOUT" "${RODIRS[@]}" --cwd "$CHECKOUT" \
+        --exec "$INNER" 2>&1 </dev/null | cat
 rc=${PIPESTATUS[0]}
 set -e
 if [ "$rc" -eq 124 ]; then log "time limit of $TIER_TIMEOUT s hit"; fi

@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python bench/bench_decode.py [--frames 1000000] [--baseline-frames 100000]
-                                           [--workdir /tmp/canhil-bench] [--full-baseline]
+                                           [--repeat 3] [--workdir /tmp/canhil-bench] [--full-baseline]
 
 What it does:
 
@@ -17,13 +17,16 @@ What it does:
    ``tools.decode`` (the vectorized path): frames/s.
 3. The baseline in the same run: python-can's reader (``can.LogReader``) and
    cantools' ``decode_message`` for every frame, the values collected in lists
-   and saved with ``numpy.savez``. It is run on the first
-   ``--baseline-frames`` frames and its rate extrapolated (``--full-baseline``:
-   on all of them); its values are compared with the fast path's, array by
-   array, which must be identical.
-4. Peak memory of the fast decode, in a child process: peak RSS above the
-   RSS after imports, against the size of the decoded output (the bytes of
-   the arrays in the ``.npz``).
+   and saved with ``numpy.savez``. Its rate is the best of ``--repeat`` runs on
+   the first ``--baseline-frames`` frames, extrapolated (the fast path's is the
+   best of as many runs on all frames); its values are compared with the fast
+   path's, array by array, dtype included, and must be identical
+   (``--full-baseline``: one more baseline run over all frames to compare them
+   all).
+4. Peak memory of the fast decode, in a child process: the RSS high-water
+   mark (``VmHWM``, reset before the decode) above the RSS after imports,
+   against the size of the decoded output (the bytes of the arrays in the
+   ``.npz``).
 5. ``canhil stats`` throughput (``tools.stats.LogStats`` over the file).
 
 It prints a markdown table for ``BENCHMARKS.md``.
@@ -41,6 +44,7 @@ import sys
 import time
 from itertools import islice
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -117,6 +121,7 @@ def baseline_decode(log: Path, out: Path, limit: int | None) -> tuple[float, int
     from dbc import DBC_PATH
 
     db = cantools.database.load_file(str(DBC_PATH))
+    assert isinstance(db, cantools.database.can.Database)
     t0 = time.perf_counter()
     columns: dict[str, list] = {}
     names = {m.frame_id: m.name for m in db.messages}
@@ -124,7 +129,8 @@ def baseline_decode(log: Path, out: Path, limit: int | None) -> tuple[float, int
     reader = can.LogReader(str(log))
     for msg in islice(reader, limit):
         name = names[msg.arbitration_id]
-        decoded = db.decode_message(msg.arbitration_id, msg.data, decode_choices=False)
+        decoded = db.decode_message(msg.arbitration_id, cast(bytes, msg.data), decode_choices=False)
+        assert isinstance(decoded, dict)
         columns.setdefault(f"{name}/timestamp", []).append(msg.timestamp)
         for sig, value in decoded.items():
             columns.setdefault(f"{name}/{sig}", []).append(value)
@@ -137,7 +143,7 @@ def baseline_decode(log: Path, out: Path, limit: int | None) -> tuple[float, int
     return dt, count, arrays
 
 
-def compare(fast_npz: Path, baseline: dict[str, np.ndarray], limit: int | None) -> tuple[int, int]:
+def compare(fast_npz: Path, baseline: dict[str, np.ndarray]) -> tuple[int, int]:
     """(values compared, mismatches) between the fast output and the baseline's first frames."""
     fast = np.load(fast_npz)
     compared = 0
@@ -148,26 +154,28 @@ def compare(fast_npz: Path, baseline: dict[str, np.ndarray], limit: int | None) 
             mismatches += int(ref.shape[0])
             print(f"MISMATCH {key}: {got[:3]} ({got.dtype}) vs {ref[:3]} ({ref.dtype})", file=sys.stderr)
         compared += int(ref.shape[0])
-    del limit
     return compared, mismatches
 
 
 _MEMORY_CHILD = r"""
-import json, resource, sys, time
+import json, sys
 sys.path.insert(0, {root!r})
 from tools.decode import NpzSink, decode_log, load_dbc
 from tools.problems import Problems
-import numpy as np
 db = load_dbc(None)
-def rss():
+def status(key):
     with open('/proc/self/status') as f:
         for line in f:
-            if line.startswith('VmRSS:'):
+            if line.startswith(key + ':'):
                 return int(line.split()[1]) * 1024
-before = rss()
+try:  # reset the high-water mark of this process's RSS (Linux >= 4.0)
+    with open('/proc/self/clear_refs', 'w') as f:
+        f.write('5')
+except OSError:
+    pass
+before = status('VmRSS')
 decode_log({log!r}, db, NpzSink({out!r}), Problems(), progress=False)
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({{"before": before, "peak": peak}}))
+print(json.dumps({{"before": before, "peak": status('VmHWM')}}))
 """
 
 
@@ -214,10 +222,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=1_000_000)
     parser.add_argument("--baseline-frames", type=int, default=100_000)
-    parser.add_argument("--full-baseline", action="store_true")
+    parser.add_argument("--full-baseline", action="store_true",
+                        help="also run the baseline on every frame and compare all values")
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/canhil-bench"))
     parser.add_argument("--regenerate", action="store_true")
-    parser.add_argument("--repeat", type=int, default=3, help="fast decode runs (best is reported)")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="runs of each measurement (the best is reported, for both sides)")
     args = parser.parse_args(argv)
     work: Path = args.workdir
     work.mkdir(parents=True, exist_ok=True)
@@ -226,8 +236,8 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         generate(logs, args.frames)
         print(f"generated {args.frames} frames in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    limit = None if args.full_baseline else args.baseline_frames
-    rows = []
+    subset = min(args.baseline_frames, args.frames)
+    rows: list[dict[str, Any]] = []
     for log in logs:
         fmt = "candump .log" if log.suffix == ".log" else "BLF"
         out = work / (log.stem + log.suffix.replace(".", "_") + ".npz")
@@ -238,13 +248,20 @@ def main(argv: list[str] | None = None) -> int:
             best = min(best, dt)
         assert decoded == frames == args.frames, (decoded, frames)
         base_out = work / (log.stem + log.suffix.replace(".", "_") + "_baseline.npz")
-        bdt, bcount, barrays = baseline_decode(log, base_out, limit)
-        compared, mismatches = compare(out, barrays, limit)
+        base_rate = 0.0
+        bcount = 0
+        barrays: dict[str, np.ndarray] = {}
+        for _ in range(max(1, args.repeat)):
+            bdt, bcount, barrays = baseline_decode(log, base_out, subset)
+            base_rate = max(base_rate, bcount / bdt)
+        if args.full_baseline:  # every frame, for the comparison (and its rate, if better)
+            bdt, bcount, barrays = baseline_decode(log, base_out, None)
+            base_rate = max(base_rate, bcount / bdt)
+        compared, mismatches = compare(out, barrays)
         mem = memory(log, out)
         size = output_bytes(out)
-        sdt, sframes = stats_rate(log)
+        sdt, sframes = min(stats_rate(log) for _ in range(max(1, args.repeat)))
         fast_rate = frames / best
-        base_rate = bcount / bdt
         peak_delta = mem["peak"] - mem["before"]
         rows.append({
             "format": fmt, "file_mb": log.stat().st_size / 1e6, "fast_s": best, "fast_rate": fast_rate,
@@ -256,11 +273,13 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(f"Machine: {machine()}  ")
     print(f"Command: `.venv/bin/python bench/bench_decode.py --frames {args.frames} "
-          f"{'--full-baseline' if args.full_baseline else f'--baseline-frames {args.baseline_frames}'}`  ")
+          f"--baseline-frames {args.baseline_frames} --repeat {args.repeat}"
+          f"{' --full-baseline' if args.full_baseline else ''}`  ")
     print(f"Log: {args.frames:,} frames of the canhil network (12 messages, DBC schedule), "
           "encoded with canhil.codec, written with python-can's writers.  ")
-    base_note = ("on all frames" if args.full_baseline else
-                 f"on the first {args.baseline_frames:,} frames, rate extrapolated")
+    base_note = (f"rate: best of {args.repeat} runs on the first {subset:,} frames, extrapolated"
+                 + ("; values compared on all frames" if args.full_baseline else
+                    f"; values compared on those {subset:,} frames"))
     print(f"Baseline: python-can `LogReader` + cantools `decode_message` per frame, lists → "
           f"`numpy.savez` ({base_note}).")
     print()

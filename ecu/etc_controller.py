@@ -3,8 +3,9 @@
 Both controllers take, once per ECU period, the measured plate angle (deg),
 the measured motor current (A) and the setpoint (deg), and return the motor
 voltage (V, saturated to ±supply). Both get the plate speed from the same
-discrete equivalent-control observer (28)–(34) (:class:`PlateSpeedObserver`)
-on the approximate model (63).
+discrete equivalent-control observer (28)–(34) (:class:`~ecu.observers.PlateSpeedObserver`)
+on the approximate model (63). Plain-float arithmetic with precomputed
+constants: a step costs a few microseconds of CPython.
 """
 
 from __future__ import annotations
@@ -12,10 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-import numpy as np
-
 from ecu.nominal import DEG, EtcNominal
-from ecu.observers import PlateSpeedObserver, zoh
+from ecu.observers import PlateSpeedObserver
 
 TWO_OVER_PI = 2.0 / math.pi
 
@@ -34,6 +33,14 @@ class EtcTiming:
     sample_age_s: float = 0.5e-3
     actuation_delay_s: float = 0.25e-3
 
+    def __post_init__(self) -> None:
+        if self.period_s <= 0.0:
+            raise ValueError(f"EtcTiming: period_s={self.period_s} must be positive")
+        if not 0.0 <= self.delay_s < self.period_s:
+            raise ValueError(
+                f"EtcTiming: delay {self.delay_s * 1e3:.3f} ms must lie in [0, period "
+                f"{self.period_s * 1e3:.3f} ms)")
+
     @property
     def delay_s(self) -> float:
         return self.sample_age_s + self.actuation_delay_s
@@ -41,7 +48,7 @@ class EtcTiming:
 
 @dataclass(frozen=True)
 class EtcSmcGains:
-    """Gains of the multi-layer SMC (44)–(47), (65)–(67), in plate radians.
+    """Gains of the multi-layer SMC (44)–(47), (65)–(67), in plate radians (tuned at 1 ms).
 
     The first layer's sliding variable is s_w = ė + φ(e): φ(e) = C1·e near the
     target (the paper's s_w = ė_x + C1·e_x) and, beyond the point where the
@@ -55,20 +62,17 @@ class EtcSmcGains:
     braking: float = 1800.0
     """a_b, rad/s²: the deceleration the surface asks for far from the target."""
     m1: float = 500.0
-    """M1 of (67)/(45) (β of (46)), rad/s²: larger than the Coulomb level plus model errors."""
+    """M1 of (67) (β of (45)–(46)), rad/s²: above the Coulomb level plus model errors."""
     k_surface: float = 5.0
     """k of sgn_k(s_w) (§2.4), s/rad: the boundary layer is |s_w| ≲ 1/k."""
     reach: float = 100.0
     """q, 1/s: proportional part of the reaching law ṡ_w = −M1·sgn_k(s_w) − q·s_w."""
     k_friction: float = 8.0
-    """k of sgn_k(ẋ) in the friction term of (66), s/rad."""
+    """k of sgn_k(ẋ) in the Coulomb term of (66), s/rad."""
     friction_share: float = 0.7
     """Fraction of the nominal Coulomb level that (66) cancels (the rest damps)."""
     k_preload: float = 1.0 / (0.2 * DEG)
     """k of sgn_k(x − x0) in the preload term of (66), 1/rad."""
-    xi1: float = 0.0
-    xi2: float = 0.0
-    """ξ1, ξ2 of (66): they cancel in (65)–(66) with the w of (67); kept for the paper's form."""
     escape_rate: float = 20000.0
     """Stiction escape, rad/s³: while the plate is stuck (|ẋ| < ``stuck_speed``) outside
     the hold band, β of (46) grows at this rate until the plate breaks away."""
@@ -84,7 +88,8 @@ class EtcSmcGains:
     """Estimate a lumped constant acceleration d with the plate speed (n = 3) and cancel it."""
     disturbance_share: float = 1.0
     """Weight of the O(T²) disturbance estimate (17) in the current layer (0: off)."""
-
+    ramp_jump_deg: float = 1.5
+    """Setpoint changes up to this size are a ramp (their rate is ẋ_r of (66)); larger: a step."""
 
     @classmethod
     def for_period(cls, period_s: float, **overrides: float) -> EtcSmcGains:
@@ -105,11 +110,41 @@ class EtcSmcGains:
             values.update(c1=base.c1 * ratio**-0.5, reach=base.reach * ratio**-0.75,
                           k_surface=base.k_surface * ratio**-1.4)
         values.update(overrides)
-        return replace(base, **values)
+        return replace(base, **values)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class EtcPidGains:
+    """PID on the plate angle, voltage output, with the nominal static feedforward (tuned at 1 ms).
+
+    Units: V/rad, V/(rad·s), V·s/rad. The defaults come from a grid search on
+    the in-test model of §4: the fastest settling with overshoot ≤ 2° and no
+    limit cycle (a larger ``ki`` trades settling time for steady error).
+    """
+
+    kp: float = 300.0
+    ki: float = 600.0
+    kd: float = 2.5
+    integrator_deadband_deg: float = 0.03
+    """No integration while |e| is below this (no stick-slip hunting at the held angle)."""
+    integrator_limit_v: float = 6.0
+    observer_pole: float = 0.9
+
+    @classmethod
+    def for_period(cls, period_s: float, **overrides: float) -> EtcPidGains:
+        """Defaults adapted to another period (the same rules as :meth:`EtcSmcGains.for_period`)."""
+        base = cls()
+        ratio = period_s / 1e-3
+        values: dict[str, float] = {"observer_pole": base.observer_pole ** ratio}
+        if ratio > 1.0:
+            values.update(kp=base.kp * ratio**-0.75, kd=base.kd * ratio**-0.5,
+                          ki=base.ki * ratio**-0.75)
+        values.update(overrides)
+        return replace(base, **values)  # type: ignore[arg-type]
 
 
 class _PlateModel:
-    """What both controllers share: the discretized model (63) and the speed observer."""
+    """What both controllers share: the nominal model (63) and the speed observer."""
 
     def __init__(self, nominal: EtcNominal, timing: EtcTiming, observer_pole: float,
                  disturbance: bool) -> None:
@@ -131,6 +166,7 @@ class _PlateModel:
         self.resistance = nominal.resistance
         self.back_emf = nominal.back_emf
         self.current_limit = nominal.current_limit_a
+        self.a33 = nominal.a33
         self.decay = math.exp(nominal.a33 * t)
         self.started = False
         self.position = 0.0
@@ -151,18 +187,22 @@ class _PlateModel:
         x = self.position
         mean_current = 0.5 * (self.current + current)
         dev = self.x0 - x
-        preload = self.preload if dev > 0.0 else -self.preload
-        if -0.001 < dev < 0.001:
+        if dev > 0.001:
+            preload = self.preload
+        elif dev < -0.001:
+            preload = -self.preload
+        else:
             preload = self.preload * dev * 1000.0
         drive = self.gain * mean_current + preload - self.spring * self.x0
         v = self.speed
         d = self.disturbance
         static = drive + self.spring * x + self.viscous * v + d
-        if -0.05 < v < 0.05 and -self.coulomb < static < self.coulomb:
+        coulomb = self.coulomb
+        if -0.05 < v < 0.05 and -coulomb < static < coulomb:
             accel_in = -self.spring * x - self.viscous * v - d  # stuck: no acceleration
         else:
             ref = v if (v > 0.05 or v < -0.05) else static
-            accel_in = drive - (self.coulomb if ref > 0.0 else -self.coulomb)
+            accel_in = drive - (coulomb if ref > 0.0 else -coulomb)
         obs.propagate(accel_in)
         speed = obs.correct(position)
         self.position, self.current, self.speed = position, current, speed
@@ -184,29 +224,36 @@ class EtcSlidingModeController:
     timing
         ECU period and the delays between sample, computation and actuation.
     gains
-        :class:`EtcSmcGains`.
+        :class:`EtcSmcGains` (default: :meth:`EtcSmcGains.for_period` of the period).
 
     Notes
     -----
-    Per period, with the angle x (measured), the speed ẋ (observer (28)–(34))
-    and the current z (measured), all predicted across the known delay to
-    the instant the new voltage acts:
+    Per period, with the angle x (measured), the speed ẋ and a lumped
+    disturbance d (observer (28)–(34) on [x, ẋ, d]) and the current z
+    (measured), all predicted across the known delay to the instant the new
+    voltage acts:
 
-    1. First layer (44)–(46): s_w = ė + φ(e),
-       desired acceleration ẍ_d = ẍ_r − φ'(e)·ė − M1·sgn_k(s_w), which is (66)
-       with w of (67): ë = −ξ1·ė − ξ2·e + w collapses to ṡ_w = −M1·sgn_k(s_w).
-    2. Current that produces it on (64), the friction-compensating z_fl of
-       (65)–(66): z_fl = [ẍ_d − a12·a21·(x − x0) − a22·ẋ + a12·κ·sgn_k(x − x0)
-       + a12·μ·sgn_k(ẋ)]/(a12·a23), clipped to the current limit.
-    3. Second layer (47)/(67), s_z = z − z_fl, **in discrete time**: not
-       u = −M·sgn(s_z), which at 1 ms against L/R = 1 ms would chatter the
-       current by several amperes, but the discrete equivalent control of
-       Utkin–Drakunov: the voltage that makes s_z,k+1 = 0 on the exact ZOH
-       model of ż = a32·ω + a33·z + b·u, corrected by the O(T²) disturbance
-       estimate (17) of that equation, and saturated at ±M = ±supply. Outside
-       the reachable set this *is* −M·sgn(s_z); inside it the current reaches
-       z_fl in one period with an O(T²) error and no switching, so the
-       voltage is smooth and the current ripple is the ZOH's alone.
+    1. First layer (44)–(46): s_w = ė + φ(e), desired acceleration
+       ẍ_d = ẍ_r − φ'(e)·ė − M1·sgn_k(s_w) − q·s_w, which is (66) with the w
+       of (67) (ë = −ξ1·ė − ξ2·e + w collapses to ṡ_w = −M1·sgn_k(s_w), the
+       ξ's cancel), plus a proportional reaching term. While the plate is
+       stuck outside the hold band (the stiction region R_s of (42)) β grows
+       until it breaks away.
+    2. The current that produces ẍ_d on (64), the friction-compensating z_fl
+       of (65)–(66): z_fl = [ẍ_d − a12·a21·(x − x0) − a22·ẋ − d
+       + a12·κ·sgn_k(x − x0) + a12·μ·sgn_k(ẋ)]/(a12·a23), clipped to the
+       current limit.
+    3. Second layer (47)/(67), s_z = z − z_fl, **in discrete time**. Not
+       u = −M·sgn(s_z): at 1 ms against L/R = 1 ms that would chatter the
+       current by several amperes. Instead the discrete equivalent control
+       (Utkin–Drakunov): the voltage that puts s_z,k+1 at ``current_pole``·s_z
+       (0: exactly on s_z = 0) on the exact ZOH model of
+       ż = a32·ω + a33·z + b·u, with the delay inside the period, corrected by
+       the O(T²) disturbance estimate (17) of that equation (measured minus
+       predicted current), then saturated at ±M = ±supply. Outside the
+       reachable set this *is* −M·sgn(s_z); inside it the current reaches z_fl
+       without switching, so the voltage is smooth and the current ripple is
+       only what the ZOH and the sensor noise leave.
     """
 
     def __init__(self, nominal: EtcNominal | None = None, timing: EtcTiming | None = None,
@@ -222,26 +269,29 @@ class EtcSlidingModeController:
         self.knee = g.braking / (2.0 * g.c1 * g.c1)
         self.offset = g.braking / (2.0 * g.c1)
         self.two_braking = 2.0 * g.braking
-        self.m1 = g.m1
-        self.escape_rate = g.escape_rate * self.timing.period_s
-        self.hold_band = g.hold_band_deg * DEG
-        self.stuck_speed = g.stuck_speed
-        self.escape = 0.0
+        self.m1 = g.m1 * TWO_OVER_PI
         self.reach = g.reach
         self.k_surface = g.k_surface
+        self.friction = g.friction_share * self.model.coulomb * TWO_OVER_PI
         self.k_friction = g.k_friction
-        self.friction = g.friction_share * self.model.coulomb
+        self.preload_term = self.model.preload * TWO_OVER_PI
         self.k_preload = g.k_preload
+        self.escape_step = g.escape_rate * self.timing.period_s
+        self.hold_band = g.hold_band_deg * DEG
+        self.stuck_speed = g.stuck_speed
         self.current_pole = g.current_pole
         self.disturbance_share = g.disturbance_share
-        self.delay = self.timing.delay_s
-        self.decay_delay = math.exp(self.nominal.a33 * self.delay)
-        self.decay_rest = math.exp(self.nominal.a33 * (self.timing.period_s - self.delay))
-        self.setpoint = 0.0
-        self.current_error = 0.0
-        self._predicted_current = 0.0
-        self.surface = 0.0
-        self.current_demand = 0.0
+        self.ramp_jump = g.ramp_jump_deg * DEG
+        self._delay_key = -1
+        self._set_delay(self.timing.delay_s)
+        self.reset()
+
+    def _set_delay(self, delay_s: float) -> None:
+        period = self.timing.period_s
+        delay_s = min(max(delay_s, 0.0), 0.95 * period)
+        self.delay = delay_s
+        self.decay_delay = math.exp(self.model.a33 * delay_s)
+        self.decay_rest = math.exp(self.model.a33 * (period - delay_s))
 
     @property
     def speed_estimate(self) -> float:
@@ -249,39 +299,80 @@ class EtcSlidingModeController:
         return self.model.speed
 
     def reset(self) -> None:
-        """Forget the state (e.g. after a fallback); the next step re-initializes."""
+        """Forget the state (after a fallback): the next step re-initializes from the sample."""
         self.model.reset()
         self.current_error = 0.0
-        self._predicted_current = 0.0
+        self.predicted_current = 0.0
+        self.escape = 0.0
+        self.surface = 0.0
+        self.current_demand = 0.0
+        self.setpoint = math.nan
+        self.setpoint_rate = 0.0
+        self._since_change = 0
 
-    def step(self, position_deg: float, current_a: float, setpoint_deg: float) -> float:
-        """One period: measured angle (deg), current (A), setpoint (deg) → voltage (V)."""
+    def _reference(self, setpoint: float) -> tuple[float, float]:
+        """x_r and ẋ_r from the setpoint stream: small changes are a ramp, large ones a step."""
+        period = self.timing.period_s
+        last = self.setpoint
+        if setpoint != last:
+            jump = setpoint - last
+            if self._since_change and -self.ramp_jump < jump < self.ramp_jump:
+                rate = jump / (self._since_change * period)
+                self.setpoint_rate += 0.5 * (rate - self.setpoint_rate)
+            else:
+                self.setpoint_rate = 0.0
+            self.setpoint = setpoint
+            self._since_change = 0
+        self._since_change += 1
+        if self._since_change * period > 0.03:
+            self.setpoint_rate = 0.0
+        rate = self.setpoint_rate
+        return setpoint + rate * (self._since_change - 1) * period, rate
+
+    def step(self, position_deg: float, current_a: float, setpoint_deg: float,
+             delay_s: float | None = None) -> float:
+        """One period: measured angle (deg), current (A), setpoint (deg) → voltage (V).
+
+        ``delay_s`` overrides the timing's delay for this period (the node
+        knows the age of the sample it uses).
+        """
+        if delay_s is not None:
+            key = round(delay_s * 1e5)  # 10 µs resolution: the exponentials are cached
+            if key != self._delay_key:
+                self._delay_key = key
+                self._set_delay(key * 1e-5)
         m = self.model
         x = position_deg * DEG
         started = m.started
         v = m.observe(x, current_a)
         d = self.delay
-        # disturbance of the current equation, (17): measured minus predicted current
-        if started:
-            self.current_error = current_a - self._predicted_current
-        # predict across the delay (the current under the voltage now applied)
-        back_emf = m.back_emf * v
+        if started:  # (17) on the current equation: measured minus predicted
+            self.current_error = current_a - self.predicted_current
+        # prediction across the delay (the current under the voltage still applied)
         r = m.resistance
-        z_now = current_a
-        u_old = m.voltage
-        z_d = (u_old - back_emf) / r + (z_now - (u_old - back_emf) / r) * self.decay_delay
-        accel = (m.gain * z_now + m.spring * (x - m.x0) + m.viscous * v
-                 - (m.preload if x > m.x0 else -m.preload))
+        back_emf = m.back_emf * v
+        steady_old = (m.voltage - back_emf) / r
+        z_d = steady_old + (current_a - steady_old) * self.decay_delay
+        x0 = m.x0
         xp = x + v * d
-        vp = v + accel * d if (v > 0.05 or v < -0.05) else v
+        if v > 0.05 or v < -0.05:
+            accel = (m.gain * current_a + m.spring * (x - x0) + m.viscous * v + m.disturbance
+                     - (m.preload if x > x0 else -m.preload) - (m.coulomb if v > 0 else -m.coulomb))
+            vp = v + accel * d
+        else:
+            vp = v
+        # reference, clipped inside the stops
+        ref_deg = setpoint_deg
+        lo, hi = m.x_low, m.x_high
+        xr, xr_rate = self._reference(ref_deg * DEG)
+        if xr < lo:
+            xr, xr_rate = lo, 0.0
+        elif xr > hi:
+            xr, xr_rate = hi, 0.0
+        xr += xr_rate * d
         # first layer: s_w = ė + φ(e)
-        ref = setpoint_deg * DEG
-        if ref < m.x_low:
-            ref = m.x_low
-        elif ref > m.x_high:
-            ref = m.x_high
-        self.setpoint = ref
-        e = xp - ref
+        e = xp - xr
+        de = vp - xr_rate
         if e > self.knee:
             root = math.sqrt(self.two_braking * e)
             phi = root - self.offset
@@ -293,85 +384,66 @@ class EtcSlidingModeController:
         else:
             phi = self.c1 * e
             slope = self.c1
-        s_w = vp + phi
+        s_w = de + phi
         self.surface = s_w
-        # stiction escape: raise β while stuck outside the hold band (avoid R_s of (42))
-        if (-self.stuck_speed < v < self.stuck_speed) and (e > self.hold_band or e < -self.hold_band):
-            self.escape += self.escape_rate if e > 0.0 else -self.escape_rate
-            if self.escape * e < 0.0:
-                self.escape = 0.0
+        # stiction escape: β grows while stuck outside the hold band (leave R_s of (42))
+        if -self.stuck_speed < v < self.stuck_speed and (e > self.hold_band or e < -self.hold_band):
+            escape = self.escape + (self.escape_step if e > 0.0 else -self.escape_step)
+            self.escape = escape if escape * e > 0.0 else 0.0
         else:
             self.escape = 0.0
-        accel_d = (-slope * vp - self.m1 * TWO_OVER_PI * math.atan(self.k_surface * s_w)
+        accel_d = (-slope * de - self.m1 * math.atan(self.k_surface * s_w)
                    - self.reach * s_w - self.escape)
         # (65)-(66): the current that gives accel_d on the nominal model
-        dev = xp - m.x0
+        dev = xp - x0
         z_fl = (accel_d - m.spring * dev - m.viscous * vp - m.disturbance
-                + m.preload * TWO_OVER_PI * math.atan(self.k_preload * dev)
-                + self.friction * TWO_OVER_PI * math.atan(self.k_friction * vp)) / m.gain
+                + self.preload_term * math.atan(self.k_preload * dev)
+                + self.friction * math.atan(self.k_friction * vp)) / m.gain
         lim = m.current_limit
         if z_fl > lim:
             z_fl = lim
         elif z_fl < -lim:
             z_fl = -lim
         self.current_demand = z_fl
-        # second layer (67), discrete equivalent control on s_z = z − z_fl
+        # second layer (67) in discrete time: equivalent control on s_z = z − z_fl
         back_emf_p = m.back_emf * vp
-        target = z_fl + self.current_pole * (z_d - z_fl)
-        target -= self.disturbance_share * self.current_error
-        u = r * (target - m.decay * z_d) / (1.0 - m.decay) + back_emf_p
+        target = z_fl + self.current_pole * (z_d - z_fl) - self.disturbance_share * self.current_error
+        decay = m.decay
+        u = r * (target - decay * z_d) / (1.0 - decay) + back_emf_p
         supply = m.supply
         if u > supply:
             u = supply
         elif u < -supply:
             u = -supply
-        # current expected at the next sample, for (17)
-        z_next = (u - back_emf_p) / r + (z_d - (u - back_emf_p) / r) * self.decay_rest
-        self._predicted_current = z_next
+        steady_new = (u - back_emf_p) / r
+        self.predicted_current = steady_new + (z_d - steady_new) * self.decay_rest
         m.voltage = u
         return u
-
-
-@dataclass(frozen=True)
-class EtcPidGains:
-    """PID on the plate angle, voltage output, with the nominal static feedforward.
-
-    Units: V/rad, V/(rad·s), V·s/rad. Defaults from a grid search on the in-test
-    model of §4 (best settle time with overshoot ≤ 2° and no limit cycle).
-    """
-
-    kp: float = 60.0
-    ki: float = 600.0
-    kd: float = 1.2
-    integrator_deadband_deg: float = 0.03
-    """No integration while |e| is below this (no stick-slip hunting at the held angle)."""
-    integrator_limit_v: float = 6.0
-    observer_pole: float = 0.9
 
 
 class EtcPidController:
     """PID baseline on the same inputs as :class:`EtcSlidingModeController`.
 
-    ``u = R·z_ff + Kp·e + Ki·∫e + Kd·ė`` with ``e = x_r − x``, ė from the same
-    speed observer, ``z_ff`` the nominal current that holds the plate against
-    the spring and the limp-home preload, the integrator frozen while the
-    voltage saturates in its direction (anti-windup) and inside a small dead
-    band; saturated at ±supply.
+    ``u = R·z_ff + Kp·e + Ki·∫e − Kd·ẋ`` with ``e = x_r − x``, ẋ from the same
+    speed observer (28)–(34), ``z_ff`` the nominal current that holds the plate
+    against the spring and the limp-home preload; the integrator is frozen
+    while the voltage saturates in its direction (anti-windup) and inside a
+    small dead band; the output saturates at ±supply.
     """
 
     def __init__(self, nominal: EtcNominal | None = None, timing: EtcTiming | None = None,
                  gains: EtcPidGains | None = None) -> None:
         self.nominal = nominal or EtcNominal()
         self.timing = timing or EtcTiming()
-        self.gains = gains or EtcPidGains()
+        self.gains = gains or EtcPidGains.for_period(self.timing.period_s)
         g = self.gains
         self.model = _PlateModel(self.nominal, self.timing, g.observer_pole, False)
-        self.kp, self.ki, self.kd = g.kp, g.ki, g.kd
+        self.kp, self.kd = g.kp, g.kd
+        self.ki_t = g.ki * self.timing.period_s
         self.deadband = g.integrator_deadband_deg * DEG
         self.i_limit = g.integrator_limit_v
-        self.integral = 0.0
-        self.setpoint = 0.0
         self.k_preload = 1.0 / (0.2 * DEG)
+        self.reset()
 
     @property
     def speed_estimate(self) -> float:
@@ -380,6 +452,8 @@ class EtcPidController:
     def reset(self) -> None:
         self.model.reset()
         self.integral = 0.0
+        self.setpoint = math.nan
+        self.current_demand = 0.0
 
     def step(self, position_deg: float, current_a: float, setpoint_deg: float,
              delay_s: float | None = None) -> float:
@@ -391,14 +465,17 @@ class EtcPidController:
         self.setpoint = ref
         e = ref - x
         dev = x - m.x0
-        z_ff = (-m.spring * dev + m.preload * TWO_OVER_PI * math.atan(self.k_preload * dev)) / m.gain
+        z_ff = (-m.spring * dev
+                + m.preload * TWO_OVER_PI * math.atan(self.k_preload * dev)) / m.gain
+        self.current_demand = z_ff
         u = m.resistance * z_ff + self.kp * e + self.integral - self.kd * v
         supply = m.supply
-        saturated_up = u >= supply
-        saturated_down = u <= -supply
-        if abs(e) > self.deadband and not (saturated_up and e > 0) and not (saturated_down and e < 0):
-            integral = self.integral + self.ki * e * m.period_s
+        if (e > self.deadband and u < supply) or (e < -self.deadband and u > -supply):
+            integral = self.integral + self.ki_t * e
             self.integral = min(max(integral, -self.i_limit), self.i_limit)
-        u = min(max(u, -supply), supply)
+        if u > supply:
+            u = supply
+        elif u < -supply:
+            u = -supply
         m.voltage = u
         return u

@@ -183,7 +183,7 @@ class PtaNominal:
     vent_target_deg: float = 7.0
     angle_noise_deg: float = 0.2
     """Position sensor noise σ."""
-    process_noise: float = 200.0
+    process_noise: float = 5000.0
     """Kalman filter white-acceleration spectral density, (deg/s²)²·s **[ecu]**."""
     min_angle_deg: float = 7.0
     max_angle_deg: float = 85.0
@@ -245,6 +245,16 @@ class TorqueMap:
     deg_points: int
     table: tuple[tuple[float, ...], ...]
     """``table[i][j]``: torque at ``i·rpm_step`` rpm and ``j·deg_step`` degrees, N·m."""
+
+    @classmethod
+    def from_function(cls, torque: Any, *, max_rpm: float = 7000.0, rpm_step: float = 100.0,
+                      deg_step: float = 1.0) -> TorqueMap:
+        """Tabulate ``torque(rpm, deg)`` (a calibration measured on an engine)."""
+        rpm_points = round(max_rpm / rpm_step) + 1
+        deg_points = round(90.0 / deg_step) + 1
+        table = tuple(tuple(float(torque(i * rpm_step, j * deg_step)) for j in range(deg_points))
+                      for i in range(rpm_points))
+        return cls(rpm_step, deg_step, rpm_points, deg_points, table)
 
     def torque(self, n_rpm: float, throttle_deg: float) -> float:
         fi = n_rpm / self.rpm_step

@@ -111,7 +111,11 @@ def event_time(fn: Callable[[float], tuple[float, float]], t_hi: float, tol: flo
     lo, hi = 0.0, t_hi
     f_lo = fn(0.0)[0]
     f_hi = fn(t_hi)[0]
-    t = hi * f_lo / (f_lo - f_hi) if f_lo > f_hi else 0.5 * hi
+    # t = 0 counts as the positive side: an event function that starts at 0
+    # (a speed right after a breakaway) is looking for its *next* zero
+    t = hi * f_lo / (f_lo - f_hi) if f_lo > 0.0 else 0.5 * hi
+    if not 0.0 < t < hi:
+        t = 0.5 * hi
     for _ in range(200):
         f, rate = fn(t)
         if f > 0.0:

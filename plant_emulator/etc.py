@@ -31,11 +31,13 @@ events, which is both exact and free of chatter:
   (``L z' = u - R z``); the plate breaks away when the current crosses the
   threshold at which the net torque exceeds the static friction, a crossing
   time that is computed in closed form;
-* reaching the limp-home angle ``x_0``: the plate passes only if the motor
-  torque pushes on through the preload (``d K_t z > T_pl``); otherwise the
-  limp-home lever catches it (inelastic contact) and it sticks at ``x_0``
-  until ``|K_t z| > T_pl + T_s``. This is the stiction on the
-  system-induced manifold ``x = x_0`` of (36-42), without Zeno chatter;
+* reaching the limp-home angle ``x_0``: the preload changes sign, so unless
+  the motor pushes on through it the plate decelerates, turns and crosses
+  back, slower each time (a Zeno series). A crossing slower than the Karnopp
+  band ``delta`` (``limp_home_capture_speed_deg_s``) with the torque inside
+  the stick band at ``x_0`` (``|K_t z| <= T_pl + T_s``) ends it: the plate is
+  stuck at ``x_0`` until ``|K_t z| > T_pl + T_s``. This is the stiction on the
+  system-induced manifold ``x = x_0`` of (36-42), reached in a few events;
 * reaching a stop: inelastic contact; the plate stays until the net torque
   pulls it off the stop by more than the static friction.
 
@@ -48,7 +50,7 @@ is ``q_i <- q_i e^{lambda_i h} + beta_i (e^{lambda_i h} - 1)/lambda_i``: three
 exponentials and a few products in plain floats, for any ``h`` (so the node
 can advance to arbitrary frame arrival instants). Events are located by
 safeguarded Newton iteration on the same closed form. Sub-steps are capped
-at ``max_substep_s`` (0.5 ms, half the electrical time constant ``L/R``) only
+at ``max_substep_s`` (1 ms, the electrical time constant ``L/R``) only
 so that a speed reversal is not missed between two checks.
 """
 
@@ -98,11 +100,15 @@ class EtcParams:
     limp_home_angle_deg: float = parameter(11.0, "deg", "[G] plant-parameters.md", doc="theta_0")
     lower_stop_deg: float = parameter(7.0, "deg", "paper Section 4", doc="closed stop")
     upper_stop_deg: float = parameter(85.0, "deg", "paper Section 4", doc="open stop")
-    supply_voltage_v: float = parameter(12.0, "V", "plant-parameters.md", doc="|u| limit")
+    supply_voltage_v: float = parameter(12.0, "V", "plant-parameters.md",
+                                        doc="supply limit on u (+-)")
     initial_angle_deg: float = parameter(
         math.nan, "deg", "-", doc="start angle, at rest (NaN: limp-home)")
+    limp_home_capture_speed_deg_s: float = parameter(
+        1.0, "deg/s", "[G] Karnopp band (paper's delta)",
+        doc="a slower crossing of theta_0 sticks there")
     max_substep_s: float = parameter(
-        0.5e-3, "s", "L/R / 2", doc="longest step between event checks")
+        1e-3, "s", "L/R", doc="longest step between event checks")
     tps_noise_deg: float = parameter(0.05, "deg", "[G]", doc="sensor 1 noise (1 sigma)")
     tps2_noise_v: float = parameter(0.002, "V", "[G] (0.05 deg)", doc="sensor 2 noise (1 sigma)")
     current_noise_a: float = parameter(0.01, "A", "[G]", doc="current sense noise (1 sigma)")
@@ -112,6 +118,7 @@ class EtcParams:
                      "armature_inductance_h", "gear_ratio", "supply_voltage_v", "max_substep_s"):
             require(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("viscous_friction_nm_s_per_rad", "spring_stiffness_nm_per_rad",
+                     "limp_home_capture_speed_deg_s",
                      "spring_preload_nm", "coulomb_friction_nm", "tps_noise_deg", "tps2_noise_v",
                      "current_noise_a"):
             require(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
@@ -174,6 +181,10 @@ class EtcParams:
         return A, B
 
 
+def _complex_expm1(value: complex) -> complex:
+    return cmath.exp(value) - 1.0
+
+
 class _ModalFlow:
     """Exact flow of ``X' = A X + B w`` (constant ``w``) in modal coordinates."""
 
@@ -186,17 +197,17 @@ class _ModalFlow:
         self.real = bool(np.all(np.abs(lam.imag) <= 1e-12 * scale))
         W = np.linalg.inv(V)
         WB = W @ B
-        cast: Callable[[complex], float | complex] = (
-            (lambda c: float(c.real)) if self.real else complex  # type: ignore[assignment]
+        # plain floats when the poles are real (the usual case), complex otherwise;
+        # the annotations say complex, which includes float
+        cast: Callable[[complex], complex] = (lambda c: float(c.real)) if self.real else complex
+        self.lam: list[complex] = [cast(v) for v in lam]
+        self.V: list[list[complex]] = [[cast(v) for v in row] for row in V]
+        self.W: list[list[complex]] = [[cast(v) for v in row] for row in W]
+        self.WB: list[list[complex]] = [[cast(v) for v in row] for row in WB]
+        self.expm1: Callable[[complex], complex] = (
+            math.expm1 if self.real else _complex_expm1  # type: ignore[assignment]
         )
-        self.lam = [cast(v) for v in lam]
-        self.V = [[cast(v) for v in row] for row in V]
-        self.W = [[cast(v) for v in row] for row in W]
-        self.WB = [[cast(v) for v in row] for row in WB]
-        self.expm1: Callable[[float], float] = (
-            math.expm1 if self.real else (lambda v: cmath.exp(v) - 1.0)  # type: ignore[assignment,operator]
-        )
-        self.inv_lam = [1.0 / v if v != 0 else 0.0 for v in self.lam]
+        self.inv_lam: list[complex] = [1.0 / v if v != 0 else 0.0 for v in self.lam]
 
 
 class ElectronicThrottle:
@@ -232,6 +243,7 @@ class ElectronicThrottle:
         self._xmax = p.upper_stop_deg * DEG
         self._umax = p.supply_voltage_v
         self._hmax = p.max_substep_s
+        self._capture = p.limp_home_capture_speed_deg_s * DEG * p.gear_ratio  # as motor speed
         flow = self._flow
         self._lam = tuple(flow.lam)
         self._inv = tuple(flow.inv_lam)
@@ -244,8 +256,8 @@ class ElectronicThrottle:
         self.events: dict[str, int] = {"stick": 0, "reverse": 0, "breakaway": 0, "limp_home": 0,
                                        "pass_limp_home": 0, "stop": 0}
         # slip state
-        self._q: list[float] = [0.0, 0.0, 0.0]
-        self._beta: list[float] = [0.0, 0.0, 0.0]
+        self._q: list[complex] = [0.0, 0.0, 0.0]  # modal coordinates (floats for real poles)
+        self._beta: list[complex] = [0.0, 0.0, 0.0]
         self._d = 1.0
         self._s = 1.0
         # stuck state
@@ -390,6 +402,14 @@ class ElectronicThrottle:
                     self._q = [q0, q1, q2]
                     self.t_ns = t_ns
                     return
+        elif self._mode == STUCK and remaining <= hmax:
+            # stuck: only the current moves, towards u/R; done unless it crosses a breakaway level
+            zss = self._u / self._R
+            z = zss + (self._z - zss) * math.exp(-self._R_over_L * remaining)
+            if self._zlo <= z <= self._zhi:
+                self._z = z
+                self.t_ns = t_ns
+                return
         guard = 0
         while remaining > 0.0:
             h = hmax if remaining > hmax else remaining
@@ -443,14 +463,14 @@ class ElectronicThrottle:
         self._slide(self._x, 0.0, zb_now, d, s)
         return tau
 
-    def _modal_at(self, t: float) -> list[float]:
+    def _modal_at(self, t: float) -> list[complex]:
         flow = self._flow
         expm1 = flow.expm1
         lam = flow.lam
         inv = flow.inv_lam
         q = self._q
         b = self._beta
-        out = []
+        out: list[complex] = []
         for i in range(3):
             if inv[i] == 0.0:
                 out.append(q[i] + b[i] * t)
@@ -528,21 +548,30 @@ class ElectronicThrottle:
         self._q = self._modal_at(t_end)
         x, z = self.angle_rad, self.current_a
         net = self._Kt * z - self._Ks * (x - x0) - self._Tpl * s
-        if abs(net) <= self._Ts:
+        direction = 1.0 if net > 0 else -1.0
+        if abs(net) <= self._Ts or direction == self._d:
+            # (the same direction again can only be a marginal, rounding-level case: stuck)
             self.events["stick"] += 1
             self._stick(x, z, FREE)
         else:
             self.events["reverse"] += 1
-            self._slide(x, 0.0, z, 1.0 if net > 0 else -1.0, s)
+            self._slide(x, 0.0, z, direction, s)
         return t_end
 
     def _limp_home_contact(self) -> None:
-        """The plate reached ``x_0`` moving in direction ``d``: pass or be caught."""
+        """The plate reached ``x_0`` moving in direction ``d``: cross, or be caught.
+
+        The preload changes sign, so the plate decelerates on the far side
+        unless the motor pushes it through; if it comes back it crosses again
+        slower (a geometric, Zeno-like series). A crossing slower than the
+        Karnopp band ``limp_home_capture_speed`` with a torque inside the stick
+        band at ``x_0`` (``|K_t z| <= T_pl + T_s``) ends the series: stuck.
+        """
         z = self.current_a
-        d = self._d
-        if d * self._Kt * z > self._Tpl:
-            self.events["pass_limp_home"] += 1
-            self._slide(self._x0, self.motor_speed_rad_s, z, d, d)
-        else:
+        omega = self.motor_speed_rad_s
+        if abs(omega) <= self._capture and abs(self._Kt * z) <= self._Tpl + self._Ts:
             self.events["limp_home"] += 1
             self._stick(self._x0, z, LIMP_HOME)
+        else:
+            self.events["pass_limp_home"] += 1
+            self._slide(self._x0, omega, z, self._d, self._d)

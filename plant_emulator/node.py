@@ -38,6 +38,8 @@ from plant_emulator.traction import (
 )
 
 NODE_NAME = "PLANT"
+NO_DEADLINE = 1 << 62
+"""Sentinel: no timeout pending."""
 KMH = 3.6
 """km/h per m/s."""
 
@@ -79,32 +81,36 @@ class HeldCommand:
         apply(safe_value)
 
     def _on_frame(self, t_ns: int, reception: Reception) -> None:
-        if self.deadline_ns is not None and self.deadline_ns <= t_ns:
-            self.node.advance(t_ns)  # the held value timed out before this frame
+        node = self.node
+        if node._earliest_deadline <= t_ns:
+            node.advance(t_ns)  # the held value timed out before this frame
         monitor = self.monitor
-        valid = monitor.is_valid(t_ns)
-        value = self.safe_value
-        if valid:
+        deadline: int | None = None
+        if monitor.is_valid(t_ns):
+            valid = True
             value = monitor.values[self.signal]
             if self._convert is not None:
                 value = self._convert(value)
                 if value is None:
                     valid, value = False, self.safe_value
-        if valid and monitor.timeout_ns is not None and monitor.last_good_ns is not None:
-            deadline: int | None = monitor.last_good_ns + monitor.timeout_ns + 1
+            if valid and monitor.timeout_ns is not None and monitor.last_good_ns is not None:
+                deadline = monitor.last_good_ns + monitor.timeout_ns + 1
         else:
-            deadline = None
+            valid, value = False, self.safe_value
         if value != self.value or valid != self.valid:
-            self.node.advance(t_ns)
+            node.advance(t_ns)
             self.value = value
             self.valid = valid
             self.changes += 1
             self._apply(value)
-        self.deadline_ns = deadline
+        if deadline != self.deadline_ns:
+            self.deadline_ns = deadline
+            node.deadlines_changed()
 
     def time_out(self) -> None:
         """The held command expired (the model is at the deadline): hold the safe value."""
         self.deadline_ns = None
+        self.node.deadlines_changed()
         self.valid = False
         if self.value != self.safe_value:
             self.value = self.safe_value
@@ -127,8 +133,10 @@ class PlantNode(Node):
         super().__init__(network, NODE_NAME)
         self.noise = NoiseSource(seed)
         self.commands: list[HeldCommand] = []
+        self._earliest_deadline = NO_DEADLINE
 
     def _advance_model(self, t_ns: int) -> None:
+        """Advance the plant model (subclasses bind this to the model's ``advance_to``)."""
         raise NotImplementedError
 
     @property
@@ -136,18 +144,22 @@ class PlantNode(Node):
         """True while any command is not valid (its safe value is held)."""
         return not all(c.valid for c in self.commands)
 
+    def deadlines_changed(self) -> None:
+        """Recompute the earliest pending timeout (called by the commands)."""
+        earliest = NO_DEADLINE
+        for command in self.commands:
+            d = command.deadline_ns
+            if d is not None and d < earliest:
+                earliest = d
+        self._earliest_deadline = earliest
+
     def advance(self, t_ns: int) -> None:
         """Advance the model to ``t_ns``, applying any timeout at its own instant on the way."""
-        while True:
-            first: HeldCommand | None = None
-            first_ns = t_ns + 1
-            for command in self.commands:
-                d = command.deadline_ns
-                if d is not None and d < first_ns:
-                    first, first_ns = command, d
-            if first is None:
-                break
-            self._advance_model(first_ns)
+        while self._earliest_deadline <= t_ns:
+            first = min((c for c in self.commands if c.deadline_ns is not None),
+                        key=lambda c: c.deadline_ns)  # type: ignore[arg-type,return-value]
+            assert first.deadline_ns is not None
+            self._advance_model(first.deadline_ns)
             first.time_out()
         self._advance_model(t_ns)
 
@@ -176,6 +188,7 @@ class EtcPlantNode(PlantNode):
         super().__init__(network, seed)
         self.params = params if params is not None else EtcParams()
         self.plant = ElectronicThrottle(self.params)
+        self._advance_model = self.plant.advance_to  # type: ignore[method-assign]
         p = self.params
         self.tps = ThrottlePositionPair(self.noise.channel(p.tps_noise_deg),
                                         self.noise.channel(p.tps2_noise_v))
@@ -184,9 +197,6 @@ class EtcPlantNode(PlantNode):
         self.commands.append(self.voltage)
         self.transmit("ETC_Sensor", self._sensor, phase_s=phase_s)
         self.transmit("Plant_TruthThrottle", self._truth, phase_s=phase_s)
-
-    def _advance_model(self, t_ns: int) -> None:
-        self.plant.advance_to(t_ns)
 
     def _sensor(self, t_ns: int) -> dict[str, float]:
         self.advance(t_ns)
@@ -221,15 +231,13 @@ class PtaPlantNode(PlantNode):
         super().__init__(network, seed)
         self.params = params if params is not None else PtaParams()
         self.plant = PneumaticActuator(self.params)
+        self._advance_model = self.plant.advance_to  # type: ignore[method-assign]
         self._noise = self.noise.channel(self.params.position_noise_deg)
         self.valve = HeldCommand(self, "PTA_ValveCmd", "Valve", VENT, self.plant.set_valve,
                                  convert=_valve_state)
         self.commands.append(self.valve)
         self.transmit("PTA_Sensor", self._sensor, phase_s=phase_s)
         self.transmit("Plant_TruthThrottle", self._truth, phase_s=phase_s)
-
-    def _advance_model(self, t_ns: int) -> None:
-        self.plant.advance_to(t_ns)
 
     def _sensor(self, t_ns: int) -> dict[str, float]:
         self.advance(t_ns)
@@ -270,6 +278,7 @@ class TractionPlantNode(PlantNode):
         super().__init__(network, seed)
         self.params = params if params is not None else TractionParams()
         self.plant = TractionVehicle(self.params, schedule)
+        self._advance_model = self.plant.advance_to  # type: ignore[method-assign]
         p = self.params
         self._rpm_noise = self.noise.channel(p.engine_speed_noise_rpm)
         self._throttle_noise = self.noise.channel(p.throttle_noise_deg)
@@ -287,9 +296,6 @@ class TractionPlantNode(PlantNode):
     def safe_state(self) -> bool:
         """True while the spark command is not valid (multiplier 1 held)."""
         return not self.spark.valid
-
-    def _advance_model(self, t_ns: int) -> None:
-        self.plant.advance_to(t_ns)
 
     def _engine(self, t_ns: int) -> dict[str, float]:
         self.advance(t_ns)

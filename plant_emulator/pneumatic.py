@@ -25,7 +25,6 @@ also covers the critically damped vent model's double pole):
 from __future__ import annotations
 
 import cmath
-import math
 from dataclasses import dataclass
 
 from plant_emulator._common import event_time, parameter, require
@@ -221,6 +220,16 @@ class PneumaticActuator:
         (_, _), (a21, _) = self._flow.A
         return a21 * self.angle_deg + self._flow.b[1]
 
+    def _contact_time(self, stop: float, side: float, h: float) -> float:
+        """Time within the next ``h`` at which the throttle reaches ``stop`` (``side`` +-1)."""
+        x_start, v_start, flow = self.angle_deg, self.rate_deg_s, self._flow
+
+        def distance(t: float) -> tuple[float, float]:
+            xt, _, dx, _ = flow.flow(x_start, v_start, t)
+            return side * (stop - xt), -side * dx
+
+        return event_time(distance, h, ROOT_TOL)
+
     def advance_to(self, t_ns: int) -> None:
         """Integrate up to the absolute time ``t_ns`` (no-op for a time not in the future)."""
         if t_ns <= self.t_ns:
@@ -242,13 +251,7 @@ class PneumaticActuator:
                 remaining -= h
                 continue
             stop, side = (self._hi, 1.0) if x > self._hi else (self._lo, -1.0)
-            x_start, v_start, flow = self.angle_deg, self.rate_deg_s, self._flow
-
-            def distance(t: float) -> tuple[float, float]:
-                xt, _, dx, _ = flow.flow(x_start, v_start, t)
-                return side * (stop - xt), -side * dx
-
-            tau = event_time(distance, h, ROOT_TOL)
+            tau = self._contact_time(stop, side, h)
             self.angle_deg, self.rate_deg_s = stop, 0.0
             self.at_stop = int(side)
             self.stop_events += 1

@@ -202,9 +202,7 @@ def test_candump_capture_parses_with_canutils_log_reader(vcan0: str, tmp_path: P
 
 
 @pytest.mark.socketcan
-def test_bcm_periodic_send_keeps_its_period(
-    vcan0: str, record_property: Callable[[str, object], None]
-) -> None:
+def test_bcm_periodic_send_keeps_its_period(vcan0: str, record_property: Callable[[str, object], None]) -> None:
     from can.interfaces.socketcan import CyclicSendTask
 
     period_s, duration_s, can_id = 0.010, 1.0, 0x321
@@ -217,11 +215,15 @@ def test_bcm_periodic_send_keeps_its_period(
         try:
             # The kernel's broadcast manager, not python-can's thread fallback.
             assert isinstance(task, CyclicSendTask)
-            deadline = time.monotonic() + duration_s + 5.0
+            # Stay idle while the kernel sends: the frames queue on the receiving
+            # socket with their kernel timestamps, read afterwards.
+            time.sleep(duration_s + 0.2)
+            deadline = time.monotonic() + 10.0
             while len(stamps) < expected and time.monotonic() < deadline:
                 received = receiver.recv(timeout=0.5)
-                if received is not None:
-                    stamps.append(received.timestamp)  # kernel receive timestamp
+                if received is None:
+                    break
+                stamps.append(received.timestamp)  # kernel receive timestamp
         finally:
             task.stop()
     assert len(stamps) >= 0.9 * expected, f"{len(stamps)} of {expected} frames"
@@ -332,13 +334,9 @@ class FakeIpRoute:
         tool, args = Path(argv[0]).name, argv[1:]
         if tool == "modprobe":
             if not self.kernel_has_vcan:
-                return self._fail(
-                    f"modprobe: FATAL: Module vcan not found in directory /lib/{args}"
-                )
+                return self._fail(f"modprobe: FATAL: Module vcan not found in directory /lib/{args}")
             if not self.privileged:
-                return self._fail(
-                    "modprobe: ERROR: could not insert 'vcan': Operation not permitted"
-                )
+                return self._fail("modprobe: ERROR: could not insert 'vcan': Operation not permitted")
             return self._ok()
         assert tool == "ip", argv
         if args[:4] == ["-details", "-json", "link", "show"]:
@@ -483,9 +481,7 @@ def test_vcan_up_unknown_device_type_names_config_can_vcan(
         vcan_up("vcan0")
 
 
-def test_vcan_up_without_ip_says_install_iproute2(
-    fake_ip: FakeIpRoute, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_vcan_up_without_ip_says_install_iproute2(fake_ip: FakeIpRoute, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(vcan_module, "_find_tool", lambda name: None)
     with pytest.raises(VcanError, match="iproute2"):
         vcan_up("vcan0")

@@ -164,11 +164,11 @@ def _fmt_value(value: Any) -> str:
     return repr(value) if isinstance(value, float) else str(value)
 
 
-def _chunk_order(blocks: list[DecodedBlock], per_block: list[list[tuple[np.ndarray, list[str]]]]
-                 ) -> list[str]:
+def _chunk_order(per_block: list[list[tuple[np.ndarray, list[str]]]]) -> list[str]:
+    """The lines of all blocks in log order (by row in the chunk, then by signal)."""
     keys = []
     texts: list[str] = []
-    for blk, cols in zip(blocks, per_block, strict=True):
+    for cols in per_block:
         for j, (rows, lines) in enumerate(cols):
             keys.append(rows.astype(np.int64) * 4096 + j)
             texts.extend(lines)
@@ -207,7 +207,7 @@ class TextSink(Sink):
                 hexdata = data[i, : min(lengths[i], blk.plan.length)].tobytes().hex().upper()
                 lines.append(f"({t:.6f}) {ident}#{hexdata} :: {blk.plan.name}({', '.join(parts)})\n")
             per_block.append([(blk.rows, lines)])
-        self.stream.write("".join(_chunk_order(blocks, per_block)))
+        self.stream.write("".join(_chunk_order(per_block)))
 
     def close(self) -> None:
         self.stream.flush()
@@ -240,7 +240,7 @@ class CsvSink(Sink):
                          for t, v in zip(ts, vals, strict=True) if v is not None]
                 cols.append((rows, lines))
             per_block.append(cols)
-        self.file.write("".join(_chunk_order(blocks, per_block)))
+        self.file.write("".join(_chunk_order(per_block)))
 
     def close(self) -> None:
         self.file.close()
@@ -259,7 +259,7 @@ def _csv_field(value: Any) -> str:
 class ColumnSpool:
     """Columns appended chunk by chunk, kept in memory up to a limit, else in temporary files."""
 
-    def __init__(self, limit_bytes: int = 32 << 20, directory: str | None = None) -> None:
+    def __init__(self, limit_bytes: int = 64 << 20, directory: str | None = None) -> None:
         self.limit = limit_bytes
         self.directory = directory
         self._tmp: str | None = None
@@ -293,7 +293,7 @@ class ColumnSpool:
             path = self.on_disk.setdefault(key, os.path.join(self._tmp, f"{i}.bin"))
             with open(path, "ab") as f:
                 for part in parts:
-                    f.write(memoryview(part).cast("B"))
+                    f.write(part.tobytes() if not part.flags.c_contiguous else part.data.cast("B"))
             self.memory[key] = []
         self.buffered = 0
 
@@ -317,7 +317,7 @@ class ColumnSpool:
                         break
                     out.write(data)
         for part in self.memory.get(key, []):
-            out.write(memoryview(part).cast("B"))
+            out.write(part.data.cast("B"))
 
     def drop(self, key: str) -> None:
         self.memory.pop(key, None)
@@ -335,7 +335,7 @@ class ColumnSpool:
 class NpzSink(Sink):
     """``"<Message>/timestamp"`` and ``"<Message>/<Signal>"`` arrays in an ``.npz`` (uncompressed)."""
 
-    def __init__(self, path: Path, spool_limit: int = 32 << 20) -> None:
+    def __init__(self, path: Path, spool_limit: int = 64 << 20) -> None:
         self.path = path
         self._check_writable(path)
         self.spool = ColumnSpool(spool_limit, directory=None)
@@ -442,7 +442,7 @@ class ParquetSink(Sink):
 class Mf4Sink(Sink):
     """One MDF 4 channel group per message (units, comments, value tables)."""
 
-    def __init__(self, path: Path, spool_limit: int = 32 << 20) -> None:
+    def __init__(self, path: Path, spool_limit: int = 64 << 20) -> None:
         try:
             import asammdf  # noqa: F401
         except ImportError:
@@ -476,7 +476,7 @@ class Mf4Sink(Sink):
                 signals = []
                 for sp in plan.signals:
                     values = self.spool.array(f"{name}/{sp.name}")
-                    conversion = None
+                    conversion: dict[str, object] | None = None
                     if sp.choices and sp.conversion == "identity" and values.dtype.kind in "iu":
                         conversion = {}
                         for i, (raw, label) in enumerate(sorted(sp.choices.items())):

@@ -18,7 +18,7 @@ Exit codes of ``canhil decode | stats | plot``:
 from __future__ import annotations
 
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TextIO
 
@@ -94,7 +94,7 @@ class Problems:
             self.shown.append(Problem(kind, file, where, message))
 
     def add_many(
-        self, kind: str, file: str, wheres: np.ndarray | Iterable[str], message: Callable[[int], str],
+        self, kind: str, file: str, wheres: Sequence[str] | np.ndarray, message: Callable[[int], str],
         detail: str | None = None, count: int | None = None,
     ) -> None:
         """Record one problem per element of ``wheres`` cheaply.
@@ -111,9 +111,8 @@ class Problems:
             Number of problems, when ``wheres`` is a prefix of them.
         """
         room = max(0, self.max_shown - len(self.shown))
-        items = list(wheres[:room]) if isinstance(wheres, np.ndarray) else list(wheres)[:room]
-        n = count if count is not None else (len(wheres) if isinstance(wheres, np.ndarray)
-                                             else len(items))
+        items = list(wheres[:room])
+        n = count if count is not None else len(wheres)
         if n <= 0:
             return
         for i, where in enumerate(items[:n]):

@@ -1,17 +1,20 @@
 """Log readers that yield frames as chunks of column arrays.
 
-Every reader yields :class:`FrameChunk` objects: a few hundred thousand
+Every reader yields :class:`FrameChunk` objects: about a hundred thousand
 frames at a time, one numpy array per field, so that decoding and statistics
 work on whole columns and memory stays bounded whatever the log's size.
 
-* candump ``-L`` text (``.log``): :class:`CandumpReader` parses whole blocks
-  of lines with numpy (delimiter positions, digit and hex-nibble gathers);
-  lines that do not fit the common layout go through a per-line parser that
-  mirrors python-can's ``CanutilsLogReader``.
+* candump ``-L`` text (``.log``): :class:`CandumpReader` groups the lines of
+  a block by width and reads each group as a byte matrix whose layout (the
+  columns of ``(``, ``.``, ``)``, the spaces, ``#``) comes from one line and
+  is verified on all: digits and hex digits are checked and converted eight
+  characters per 64-bit word (SWAR arithmetic). Lines that do not fit go
+  through :func:`parse_candump_line`, which mirrors python-can's
+  ``CanutilsLogReader``.
 * BLF (``.blf``): :class:`BlfReader` inflates the log containers and reads
-  runs of equal-sized ``CAN_MESSAGE`` objects with strided numpy gathers;
-  other objects (error frames, CAN FD) are unpacked one by one like
-  python-can's ``BLFReader``.
+  runs of equal-sized ``CAN_MESSAGE`` objects as one strided array; other
+  objects (error frames, CAN FD) are unpacked one by one like python-can's
+  ``BLFReader``.
 * everything else python-can reads (``.asc``, ``.trc``, ``.csv``, ``.mf4``,
   ``.db``): :class:`PythonCanReader`, python-can's own reader classes.
 
@@ -25,7 +28,7 @@ with file and line or object number, and reading goes on.
 from __future__ import annotations
 
 import gzip
-import io
+import itertools
 import os
 import struct
 import zlib
@@ -40,8 +43,8 @@ from canhil.errors import UserError
 from tools import problems as pk
 from tools.problems import Problems
 
-DEFAULT_CHUNK_FRAMES = 1 << 18
-"""Frames per chunk (about 262 k): large enough for numpy, small enough for memory."""
+DEFAULT_CHUNK_FRAMES = 1 << 17
+"""Frames per chunk (about 131 k): large enough for numpy, small enough for the caches."""
 
 CAN_ERR_FLAG = 0x20000000
 CAN_ERR_BUSERROR = 0x00000080
@@ -156,6 +159,7 @@ class _RowBuffer:
         if not n:
             return out
         ts, ids, ext, dlc, datas, err, rtr, fd, where = zip(*rows, strict=True)
+        datas = tuple(b"" if r else d for d, r in zip(datas, rtr, strict=True))  # as can.Message
         out.timestamp[:] = ts
         out.arbitration_id[:] = ids
         out.is_extended[:] = ext
@@ -327,21 +331,8 @@ def read_all(path: str | Path, problems: Problems, **kwargs: Any) -> FrameChunk:
 
 # --- candump -L ------------------------------------------------------------
 
-_HEX = np.full(256, 255, np.uint8)
-for _i, _c in enumerate(b"0123456789abcdef"):
-    _HEX[_c] = _i
-for _i, _c in enumerate(b"ABCDEF"):
-    _HEX[_c] = 10 + _i
-_POW10 = 10 ** np.arange(19, dtype=np.int64)
 _POW10F = np.array([10.0 ** k for k in range(19)])
 _MAX_EXACT = 1 << 53
-
-
-def _gather(b: np.ndarray, first: np.ndarray, width: int) -> np.ndarray:
-    """Rows ``b[first[i] : first[i] + width]`` (indices clipped into ``b``)."""
-    idx = first[:, None] + np.arange(width)
-    np.clip(idx, 0, b.shape[0] - 1, out=idx)
-    return b[idx]
 
 
 _MIN_GROUP = 16
@@ -507,8 +498,9 @@ class CandumpReader:
     """Fast reader of ``candump -L`` logs (python-can's ``.log`` format).
 
     Lines of the form ``(1767225600.000100) can0 080#0011223344556677`` (with
-    an optional `` R``/`` T`` direction) are parsed a block at a time with
-    numpy. Every other non-empty line is parsed by :func:`parse_candump_line`,
+    an optional `` R``/`` T`` direction) are parsed a block at a time, as
+    matrices of lines of equal width (at least 16 of them). Every other
+    non-empty line is parsed by :func:`parse_candump_line`,
     which follows python-can's ``CanutilsLogReader`` (CAN FD ``##``, remote
     ``#R``, error frames with ``CAN_ERR_FLAG``) and reports what does not
     parse as a problem with its line number.
@@ -704,6 +696,7 @@ CAN_FD_MESSAGE = 100
 CAN_FD_MESSAGE_64 = 101
 _DLC2LEN = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 _BLF_MAX_OBJECT = 1 << 24
+_LOBJ = int.from_bytes(b"LOBJ", "little")
 
 
 def _systemtime_to_timestamp(st: tuple[int, ...]) -> float:
@@ -715,10 +708,6 @@ def _systemtime_to_timestamp(st: tuple[int, ...]) -> float:
         return t.timestamp()
     except ValueError:
         return 0
-
-
-def _u32(b: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(b[pos[:, None] + np.arange(4)]).view("<u4")[:, 0]
 
 
 class BlfReader:
@@ -738,6 +727,7 @@ class BlfReader:
         self.name = name
         self.problems = problems
         self.chunk_frames = chunk_frames
+        self.parse_bytes = max(1 << 16, chunk_frames * 32)
         self.tell = tell
         self.progress = progress
         self.objects = 0
@@ -762,7 +752,8 @@ class BlfReader:
         if rest > 0:
             self.stream.read(rest)
         self._offset = max(header_size, _FILE_HEADER.size)
-        buffer = b""
+        pieces: list[bytes] = []
+        pending = 0
         carry = b""
         while True:
             off = self._offset
@@ -821,14 +812,19 @@ class BlfReader:
                 self._problem(pk.TRUNCATED, f"offset 0x{off:X}",
                               f"file ends inside a log container ({len(body) + 16} of {obj_size} bytes);"
                               f" read the {len(data)} bytes it inflates to")
-            buffer = buffer + data if buffer else data
-            consumed = self._parse(buffer, final=False)
-            buffer = buffer[consumed:]
-            yield from self._flush(False)
-            if self.progress is not None and self.tell is not None:
-                self.progress(self.tell())
+            pieces.append(data)
+            pending += len(data)
+            if pending >= self.parse_bytes:  # parse many containers at once: long runs
+                buffer = b"".join(pieces)
+                consumed = self._parse(buffer, final=False)
+                buffer = buffer[consumed:]
+                pieces, pending = [buffer], len(buffer)
+                yield from self._flush(False)
+                if self.progress is not None and self.tell is not None:
+                    self.progress(self.tell())
             if truncated:
                 break
+        buffer = b"".join(pieces)
         if buffer:
             consumed = self._parse(buffer, final=True)
             if consumed < len(buffer):
@@ -914,26 +910,28 @@ class BlfReader:
         """Read the run of CAN_MESSAGE objects of one size that starts at ``pos``."""
         n = len(data)
         count = (n - pos) // obj_size
-        starts = pos + obj_size * np.arange(count, dtype=np.int64)
-        head = _gather(b, starts, 16)
-        sig_ok = (head[:, 0] == 76) & (head[:, 1] == 79) & (head[:, 2] == 66) & (head[:, 3] == 74)
-        hv = head[:, 6].astype(np.uint16) | (head[:, 7].astype(np.uint16) << 8)
-        size = np.ascontiguousarray(head[:, 8:12]).view("<u4")[:, 0]
-        otype = np.ascontiguousarray(head[:, 12:16]).view("<u4")[:, 0]
-        same = sig_ok & (hv == version) & (size == obj_size) & (otype == obj_type)
-        k = int(np.argmin(same)) if not same.all() else count
-        k = max(k, 1)
-        starts = starts[:k]
-        hdr = _gather(b, starts + 16, 16)
-        flags = np.ascontiguousarray(hdr[:, 0:4]).view("<u4")[:, 0]
-        ticks = np.ascontiguousarray(hdr[:, 8:16]).view("<u8")[:, 0]
-        body = _gather(b, starts + (32 if version == 1 else 40), 16)
-        channel_flags = body[:, 2]
-        dlc = body[:, 3]
-        can_id = np.ascontiguousarray(body[:, 4:8]).view("<u4")[:, 0]
-        payload = np.ascontiguousarray(body[:, 8:16])
-        length = np.minimum(dlc, 8)
-        payload = np.where(np.arange(8) < length[:, None], payload, np.uint8(0))
+
+        def field(offset: int, dtype: str, rows: int) -> np.ndarray:
+            """One field of every object of the run, as a strided (unaligned) view."""
+            return np.ndarray((rows,), dtype, buffer=data, offset=pos + offset, strides=(obj_size,))
+
+        same = field(0, "<u4", count) == _LOBJ
+        same &= field(6, "<u2", count) == version
+        same &= field(8, "<u4", count) == obj_size
+        same &= field(12, "<u4", count) == obj_type
+        k = count if same.all() else max(int(np.argmin(same)), 1)
+        flags = field(16, "<u4", k)
+        ticks = field(24, "<u8", k)
+        body_at = 32 if version == 1 else 40
+        channel_flags = field(body_at + 2, "u1", k)
+        dlc = field(body_at + 3, "u1", k).copy()
+        can_id = field(body_at + 4, "<u4", k)
+        payload = np.lib.stride_tricks.as_strided(
+            b[pos + body_at + 8:], shape=(k, 8), strides=(obj_size, 1), writeable=False).copy()
+        remote = (channel_flags & 0x80) != 0
+        length = np.where(remote, 0, np.minimum(dlc, 8)).astype(np.uint8)  # python-can: no data
+        if (length < 8).any():
+            payload = np.where(np.arange(8) < length[:, None], payload, np.uint8(0))
         exact = ticks < (1 << 53)
         scale = np.where(flags == 1, 1e5, 1e9)
         timestamp = ticks.astype(np.float64) / scale + self.start_timestamp
@@ -947,8 +945,8 @@ class BlfReader:
         self.objects += k
         chunk = FrameChunk(
             timestamp, can_id & np.uint32(ID_MASK), (can_id & np.uint32(0x80000000)) != 0,
-            dlc.copy(), length.astype(np.uint8), payload, np.zeros(k, bool),
-            (channel_flags & 0x80) != 0, np.zeros(k, bool), first + np.arange(k, dtype=np.int64),
+            dlc, length.astype(np.uint8), payload, np.zeros(k, bool),
+            remote, np.zeros(k, bool), first + np.arange(k, dtype=np.int64),
             "object",
         )
         if len(self._rows):
@@ -1172,8 +1170,8 @@ class PythonCanReader:
 
 
 def _chain(first: list[tuple[int, str]], rest: Iterator[tuple[int, str]]) -> Iterator[tuple[int, str]]:
-    yield from first
-    yield from rest
+    # itertools.chain, not a generator: closing a dropped feed must not close ``rest``
+    return itertools.chain(first, rest)
 
 
 def file_size(path: str | Path) -> int:

@@ -20,7 +20,11 @@ per DBC message:
 
 The bus load counts each frame's exact length on the wire, stuff bits
 included (:func:`frame_lengths`, the same numbers as
-:func:`canhil.frames.frame_length_bits`), per time window, at ``bitrate``.
+:func:`canhil.frames.frame_length_bits`), at ``bitrate``: per window
+``[t0 + k w, t0 + (k + 1) w)`` from the first frame's time ``t0``, the bits
+of the frames stamped in it over ``w × bitrate`` (a last window the log ends
+inside is marked partial and left out of the window mean and max), and over
+the whole log, the bits over the time from the first to the last frame.
 Everything is computed on whole columns, chunk by chunk, with the state of
 each message carried from one chunk to the next.
 """
@@ -292,6 +296,7 @@ class LogStats:
         self.last_t: float | None = None
         self.total_bits = 0
         self.window_bits: dict[int, int] = {}
+        self.where_kind = "line"
 
     # -- accumulation ---------------------------------------------------------------
 
@@ -301,6 +306,7 @@ class LogStats:
         if not n:
             return
         self.frames += n
+        self.where_kind = chunk.where_kind
         ts = chunk.timestamp
         if self.first_t is None:
             self.first_t = float(ts[0])
@@ -501,7 +507,7 @@ class LogStats:
                 "load_window_max": float(np.max(full)) if full else None,
                 "windows": windows,
             },
-            "messages": messages,
+            "messages": messages, "where_kind": self.where_kind,
             "violation_factor": self.violation_factor, "timeout_factor": self.timeout_factor,
         }
 
@@ -541,6 +547,15 @@ def format_report(res: dict[str, Any]) -> str:
                  f"{res['violation_factor']:g} x cycle, tmo: > {res['timeout_factor']:g} x cycle, "
                  "late: violations not explained by lost frames, rep: repeated counters, "
                  "lost: frames missing by the counter)")
+    names = {"violation": "cycle-time violation", "timeout": "timeout", "late": "late frame",
+             "dlc": "DLC mismatch", "crc": "CRC error", "repeated": "repeated counter",
+             "lost": "counter jump (frames lost)"}
+    for m in res["messages"]:
+        first = m.get("first") or {}
+        found = [f"{names[k]} at {res.get('where_kind', 'line')} {', '.join(map(str, v))}"
+                 for k, v in first.items() if k in names and v]
+        if found:
+            lines.append(f"{m['message']}: " + "; ".join(found))
     if res["unknown_ids"]:
         lines.append("unknown ids: " + ", ".join(f"{k} ({v})" for k, v in res["unknown_ids"].items()))
     return "\n".join(lines)

@@ -147,9 +147,7 @@ def _find_tool(name: str) -> str | None:
 def _run(argv: list[str]) -> subprocess.CompletedProcess[str]:
     """Run one tool, capturing its output; never raises for a non-zero exit."""
     try:
-        return subprocess.run(
-            argv, capture_output=True, text=True, check=False, timeout=_TOOL_TIMEOUT_S
-        )
+        return subprocess.run(argv, capture_output=True, text=True, check=False, timeout=_TOOL_TIMEOUT_S)
     except subprocess.TimeoutExpired as exc:
         raise VcanError(f"`{' '.join(argv)}` did not finish within {exc.timeout:g} s") from exc
     except OSError as exc:
@@ -356,8 +354,7 @@ def vcan_up(channel: str = "vcan0", fd: bool = False) -> VcanLink:
             raise VcanError(
                 f"{channel} exists but is {what}, not vcan; pick another --channel"
                 + (
-                    f", or bring the adapter up with `ip link set {channel} up type can "
-                    "bitrate 500000`"
+                    f", or bring the adapter up with `ip link set {channel} up type can bitrate 500000`"
                     if link.link_type == "can"
                     else ""
                 )

@@ -26,6 +26,7 @@ from __future__ import annotations
 import fnmatch
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -129,11 +130,11 @@ class SignalPlan:
                 return _object_array(raw) * scale + offset
             # exact integer product, then one rounding when the float offset is added
             if INT64_MIN <= pmin and pmax <= INT64_MAX and hi <= INT64_MAX:
-                product = raw.astype(np.int64) * np.int64(scale)
-                return product.astype(np.float64) + float(offset)
+                signed_product = raw.astype(np.int64) * np.int64(scale)
+                return signed_product.astype(np.float64) + float(offset)
             if 0 <= pmin and pmax <= UINT64_MAX and scale >= 0:
-                product = raw.astype(np.uint64) * _U64(scale)
-                return product.astype(np.float64) + float(offset)
+                unsigned_product = raw.astype(np.uint64) * _U64(scale)
+                return unsigned_product.astype(np.float64) + float(offset)
             exact = _object_array(raw) * scale
             return np.array([float(v) for v in exact], np.float64) + float(offset)
         # float scale: float(raw) * scale (+ offset, converted to float by Python if int)
@@ -293,7 +294,8 @@ class MessagePlan:
         out: dict[str, Column] = {}
         bad = np.zeros(n, bool)
         wanted = set(self.output)
-        self._decode_node(self.tree, payload, words, np.arange(n), n, out, bad, wanted, top=True)
+        with np.errstate(over="ignore", invalid="ignore"):  # inf and NaN as Python's floats give them
+            self._decode_node(self.tree, payload, words, np.arange(n), n, out, bad, wanted, top=True)
         ordered = {name: out[name] for name in self.output if name in out}
         for name in self.output:
             if name not in ordered:  # a multiplexed signal no frame of the block selected
@@ -400,6 +402,31 @@ def _key(arbitration_id: np.ndarray, is_extended: np.ndarray) -> np.ndarray:
     return arbitration_id.astype(np.uint32) | (is_extended.astype(np.uint32) << np.uint32(31))
 
 
+def group_rows(key: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[int], list[int]]:
+    """Rows grouped by key, each group in log order: ``(order, sorted keys, starts, ends)``.
+
+    ``known`` (sorted) are the keys expected; the frames are sorted by their
+    index among them with a stable radix sort, the unknown keys after them.
+    """
+    n = key.shape[0]
+    if known.size and known.size < 65535:
+        code = np.searchsorted(known, key)
+        np.minimum(code, known.size - 1, out=code)
+        code = np.where(known[code] == key, code, known.size).astype(np.uint16)
+        order = np.argsort(code, kind="stable")
+        unknown_at = int(np.searchsorted(code[order], known.size))
+        if unknown_at < n:  # unknown ids: group them by key too
+            tail = order[unknown_at:]
+            order[unknown_at:] = tail[np.argsort(key[tail], kind="stable")]
+    else:
+        order = np.argsort(key, kind="stable")
+    sorted_keys = key[order]
+    bounds = np.flatnonzero(sorted_keys[1:] != sorted_keys[:-1]) + 1
+    starts = [0, *bounds.tolist()]
+    ends = [*bounds.tolist(), n]
+    return order, sorted_keys, starts, ends
+
+
 @dataclass
 class DecodeCounts:
     frames: int = 0
@@ -437,6 +464,7 @@ class Decoder:
             if not selected:
                 continue
             self.plans[key] = MessagePlan(m, selected, choices)
+        self._sorted_keys = np.array(sorted(self.known), dtype=np.uint32)
 
     def decode(self, chunk: FrameChunk, problems: Problems, file: str) -> list[DecodedBlock]:
         """The blocks of the messages in ``chunk`` (in DBC order)."""
@@ -449,18 +477,12 @@ class Decoder:
                 where = chunk.where[mask]
                 if where.size:
                     ids = chunk.arbitration_id[mask]
-                    problems.add_many(
-                        pkind, file, np.char.add(f"{kind} ", where[:problems.max_shown].astype(str)),
-                        lambda i, ids=ids, what=what: f"{what} (id 0x{int(ids[i]):X}); not decoded",
-                        count=int(where.size))
+                    problems.add_many(pkind, file, _wheres(kind, where, problems.max_shown),
+                                      partial(_special_message, what, ids), count=int(where.size))
         key = _key(chunk.arbitration_id, chunk.is_extended)
-        order = np.argsort(key, kind="stable")
-        sorted_keys = key[order]
-        bounds = np.flatnonzero(np.diff(sorted_keys)) + 1
-        starts = np.concatenate([[0], bounds])
-        ends = np.concatenate([bounds, [sorted_keys.shape[0]]])
+        order, sorted_keys, starts, ends = group_rows(key, self._sorted_keys)
         blocks = []
-        for s, e in zip(starts.tolist(), ends.tolist(), strict=True):
+        for s, e in zip(starts, ends, strict=True):
             if s == e:
                 continue
             k = int(sorted_keys[s])
@@ -474,22 +496,17 @@ class Decoder:
                     ident = k & 0x1FFFFFFF
                     label = f"0x{ident:08X}" if k >> 31 else f"0x{ident:03X}"
                     where = chunk.where[rows]
-                    problems.add_many(
-                        pk.UNKNOWN_ID, file,
-                        np.char.add(f"{kind} ", where[:problems.max_shown].astype(str)),
-                        lambda i, label=label: f"id {label} is not in the DBC; frame not decoded",
-                        detail=label, count=int(rows.size))
+                    problems.add_many(pk.UNKNOWN_ID, file, _wheres(kind, where, problems.max_shown),
+                                      partial(_unknown_message, label), detail=label,
+                                      count=int(rows.size))
                 continue
             short = chunk.length[rows] < plan.length
             if short.any():
                 where = chunk.where[rows[short]]
                 lens = chunk.length[rows[short]]
-                problems.add_many(
-                    pk.SHORT, file, np.char.add(f"{kind} ", where[:problems.max_shown].astype(str)),
-                    lambda i, lens=lens, plan=plan: (
-                        f"{plan.name} (0x{plan.frame_id:X}) has {int(lens[i])} data bytes, "
-                        f"the DBC says {plan.length}; frame not decoded"),
-                    detail=plan.name, count=int(short.sum()))
+                problems.add_many(pk.SHORT, file, _wheres(kind, where, problems.max_shown),
+                                  partial(_short_message, plan, lens), detail=plan.name,
+                                  count=int(short.sum()))
                 rows = rows[~short]
                 if rows.size == 0:
                     continue
@@ -497,11 +514,8 @@ class Decoder:
             columns, bad = plan.decode(payload)
             if bad.any():
                 where = chunk.where[rows[bad]]
-                problems.add_many(
-                    pk.MUX, file, np.char.add(f"{kind} ", where[:problems.max_shown].astype(str)),
-                    lambda i, plan=plan: (f"{plan.name}: multiplexer value has no signals in the DBC; "
-                                          "frame not decoded"),
-                    detail=plan.name, count=int(bad.sum()))
+                problems.add_many(pk.MUX, file, _wheres(kind, where, problems.max_shown),
+                                  partial(_mux_message, plan), detail=plan.name, count=int(bad.sum()))
                 keep = ~bad
                 rows = rows[keep]
                 columns = {name: _keep(col, keep) for name, col in columns.items()}
@@ -509,6 +523,27 @@ class Decoder:
             self.counts.per_message[plan.name] = self.counts.per_message.get(plan.name, 0) + int(rows.size)
             blocks.append(DecodedBlock(plan, chunk.timestamp[rows], columns, rows, chunk.where[rows]))
         return blocks
+
+
+def _wheres(kind: str, where: np.ndarray, n: int) -> list[str]:
+    return [f"{kind} {w}" for w in where[:n].tolist()]
+
+
+def _special_message(what: str, ids: np.ndarray, i: int) -> str:
+    return f"{what} (id 0x{int(ids[i]):X}); not decoded"
+
+
+def _unknown_message(label: str, i: int) -> str:
+    return f"id {label} is not in the DBC; frame not decoded"
+
+
+def _short_message(plan: MessagePlan, lengths: np.ndarray, i: int) -> str:
+    return (f"{plan.name} (0x{plan.frame_id:X}) has {int(lengths[i])} data bytes, "
+            f"the DBC says {plan.length}; frame not decoded")
+
+
+def _mux_message(plan: MessagePlan, i: int) -> str:
+    return f"{plan.name}: multiplexer value has no signals in the DBC; frame not decoded"
 
 
 def _keep(col: Column, keep: np.ndarray) -> Column:

@@ -12,7 +12,6 @@ Examples
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 
 from canhil.cli.common import add_bus_arguments, bus_from_args, parse_params
@@ -95,4 +94,4 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     parser.set_defaults(func=_run)
 
 
-__all__ = ["add_subparser", "build_node", "dataclasses"]
+__all__ = ["add_subparser", "build_node"]

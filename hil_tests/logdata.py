@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import can
 import numpy as np
 
 from canhil.codec import Network, RxMonitor
@@ -77,39 +76,45 @@ class LogData:
 
 
 def load_log(path: str | Path, network: Network) -> LogData:
-    """Read a log python-can understands and decode every known frame."""
+    """Read a log (any format the log tools read) and decode every known frame."""
+    from tools.problems import Problems
+    from tools.readers import read_all
+
     path = Path(path)
-    rows: dict[str, list[tuple[float, bytes]]] = {}
-    unknown = errors = frames = 0
+    chunk = read_all(path, Problems(max_shown=0))
+    n = chunk.n
+    t0 = float(chunk.timestamp[0]) if n else 0.0
+    duration = float(chunk.timestamp[-1]) - t0 if n else 0.0
+    data_rows = ~chunk.is_error
     bits = 0
-    first = last = None
-    with can.LogReader(str(path)) as reader:
-        for msg in reader:
-            frames += 1
-            ts = float(msg.timestamp)
-            first = ts if first is None else first
-            last = ts
-            if msg.is_error_frame:
-                errors += 1
-                continue
-            bits += frame_length_fast(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_remote_frame)
-            codec = network.lookup(msg.arbitration_id, msg.is_extended_id)
-            if codec is None or msg.is_remote_frame:
-                unknown += 1
-                continue
-            rows.setdefault(codec.name, []).append((ts, bytes(msg.data)))
-    t0 = first or 0.0
+    rows: dict[str, list[tuple[float, bytes]]] = {}
+    unknown = 0
+    ids = chunk.arbitration_id.tolist()
+    ext = chunk.is_extended.tolist()
+    remote = chunk.is_remote.tolist()
+    ts = (chunk.timestamp - t0).tolist()
+    ok = data_rows.tolist()
+    for i in range(n):
+        if not ok[i]:
+            continue
+        payload = chunk.payload(i)
+        bits += frame_length_fast(ids[i], payload, ext[i], remote[i])
+        codec = network.lookup(ids[i], ext[i])
+        if codec is None or remote[i]:
+            unknown += 1
+            continue
+        rows.setdefault(codec.name, []).append((ts[i], payload))
     messages: dict[str, MessageLog] = {}
     for name, items in rows.items():
         codec = network[name]
         monitor = RxMonitor(codec)
         ts_list: list[float] = []
         values: dict[str, list[float]] = {s: [] for s in codec.signal_names}
-        for ts, data in items:
-            rx = monitor.receive(round((ts - t0) * 1e9), data)
+        for t, payload in items:
+            rx = monitor.receive(round(t * 1e9), payload)
             if rx.error is not None:
                 continue
-            ts_list.append(ts - t0)
+            ts_list.append(t)
             for s in codec.signal_names:
                 values[s].append(float(rx.values[s]))
         messages[name] = MessageLog(
@@ -118,5 +123,6 @@ def load_log(path: str | Path, network: Network) -> LogData:
             counter_errors=monitor.errors["counter_repeated"] + monitor.errors["counter_skipped"],
             dlc_errors=monitor.errors["dlc"],
         )
-    cycles = {n: c.cycle_time_ns / 1e9 for n, c in network.messages.items() if c.cycle_time_ns}
-    return LogData(path, messages, t0, (last or 0.0) - t0, bits, unknown, errors, frames, cycles)
+    cycles = {name: c.cycle_time_ns / 1e9 for name, c in network.messages.items() if c.cycle_time_ns}
+    errors = int(np.count_nonzero(chunk.is_error))
+    return LogData(path, messages, t0, duration, bits, unknown, errors, n, cycles)

@@ -103,7 +103,7 @@ class EtcParams:
     supply_voltage_v: float = parameter(12.0, "V", "plant-parameters.md",
                                         doc="supply limit on u (+-)")
     initial_angle_deg: float = parameter(
-        math.nan, "deg", "-", doc="start angle, at rest (NaN: limp-home)")
+        math.nan, "deg", "-", doc="start angle, at rest, no current (NaN: limp-home)")
     limp_home_capture_speed_deg_s: float = parameter(
         1.0, "deg/s", "[G] Karnopp band (paper's delta)",
         doc="a slower crossing of theta_0 sticks there")

@@ -13,6 +13,7 @@ floats: the 1 ms throttle loop samples three channels every millisecond.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,27 +33,26 @@ class GaussianNoise:
         The channel's own generator.
     """
 
-    __slots__ = ("sigma", "_rng", "_block", "_index")
+    __slots__ = ("sigma", "_rng", "_next")
 
     def __init__(self, sigma: float, rng: np.random.Generator) -> None:
         if sigma < 0:
             raise ValueError(f"noise standard deviation must be >= 0, got {sigma}")
         self.sigma = float(sigma)
         self._rng = rng
-        self._block: list[float] = []
-        self._index = 0
+        self._next: Callable[[], float] = iter(()).__next__
 
     def __call__(self) -> float:
         """The next noise sample."""
-        if self.sigma == 0.0:
-            return 0.0
-        index = self._index
-        block = self._block
-        if index >= len(block):
-            block = self._block = (self._rng.standard_normal(NOISE_BLOCK) * self.sigma).tolist()
-            index = 0
-        self._index = index + 1
-        return block[index]
+        try:
+            return self._next()
+        except StopIteration:
+            if self.sigma == 0.0:
+                self._next = iter([0.0] * NOISE_BLOCK).__next__
+            else:
+                block = self._rng.standard_normal(NOISE_BLOCK) * self.sigma
+                self._next = iter(block.tolist()).__next__
+            return self._next()
 
 
 class NoiseSource:

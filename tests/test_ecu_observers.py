@@ -136,28 +136,32 @@ def test_place_gain_repeated_poles_multi_input() -> None:
 
 
 def test_step_by_step_observer_converges_with_filter_lag() -> None:
-    """(23)–(26) on a 3-state chain: every state reconstructed, error O(τ) (smaller τ, smaller lag)."""
+    """(23)–(26) on a 3-state chain: every state reconstructed through the cascade of
+    equivalent-value filters, with the same τ trade-off as (9): lag O(τ) vs ripple O(L·T/τ)."""
     a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-6.0, -11.0, -6.0]])
     b = np.array([[0.0], [0.0], [1.0]])
     c = np.array([[1.0, 0.0, 0.0]])
     period = 2e-5
     phi, gamma = zoh(a, b, period)
-    rms = {}
-    for tau in (2e-3, 8e-3):
-        obs = StepByStepObserver(a, b, c, gains=[4.0, 12.0, 50.0], tau_s=tau, period_s=period)
+    relative = {}
+    for tau in (1e-3, 4e-3, 16e-3):
+        obs = StepByStepObserver(a, b, c, gains=[2.0, 4.0, 50.0], tau_s=tau, period_s=period)
         assert obs.stage_count == 3
         x = np.array([0.3, 0.0, 0.0])
-        errs = []
-        for k in range(round(2.0 / period)):
-            u = np.array([2.0 * math.sin(2.0 * k * period)])
+        errs, states = [], []
+        for k in range(round(1.5 / period)):
+            u = np.array([20.0 * math.sin(2.0 * k * period)])
             est = obs.update(c @ x, u)
-            if k * period > 1.0:
+            if k * period > 0.75:
                 errs.append(est - x)
+                states.append(x)
             x = phi @ x + gamma @ u
-        rms[tau] = np.sqrt(np.mean(np.square(errs), axis=0))
-    assert rms[2e-3][0] == pytest.approx(0.0, abs=1e-12)   # the measured state
-    assert np.all(rms[2e-3][1:] < 0.15)
-    assert np.all(rms[2e-3][1:] < rms[8e-3][1:])
+        relative[tau] = (np.sqrt(np.mean(np.square(errs), axis=0))
+                         / np.sqrt(np.mean(np.square(states), axis=0)))
+    assert relative[4e-3][0] == pytest.approx(0.0, abs=1e-12)   # the measured state
+    assert np.all(relative[4e-3][1:] < 0.08)
+    assert np.all(relative[4e-3][1:] < relative[1e-3][1:])     # ripple branch
+    assert np.all(relative[4e-3][1:] < relative[16e-3][1:])    # lag branch
 
 
 def test_switched_kalman_filter_estimates_rate() -> None:
@@ -184,5 +188,5 @@ def test_switched_kalman_filter_estimates_rate() -> None:
         mode = valve
     rms_kf = float(np.sqrt(np.mean(np.square(errs_kf))))
     rms_fd = float(np.sqrt(np.mean(np.square(errs_fd))))
-    assert rms_kf < 10.0
-    assert rms_kf < 0.5 * rms_fd
+    assert rms_kf < 9.0
+    assert rms_kf < 0.35 * rms_fd

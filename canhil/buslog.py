@@ -8,7 +8,6 @@ so that a virtual-time run writes the same bytes every time.
 
 from __future__ import annotations
 
-import struct
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ from can.io import blf as _blf
 from can.io.asc import ASCWriter
 
 from canhil.errors import UserError
+from canhil.logsink import BlfSink
 from canhil.node import Frame
 
 VIRTUAL_EPOCH = 1767225600.0
@@ -39,44 +39,31 @@ class _FixedDateASCWriter(ASCWriter):
         return super()._format_header_datetime(dt)
 
 
-_BLF_CAN_OBJECT = struct.Struct("<4sHHLLLHHQHBBL8s")
-"""Object header (base + v1) and CAN_MESSAGE body of python-can's BLF writer, in one go."""
-assert _BLF_CAN_OBJECT.size == (
-    _blf.OBJ_HEADER_BASE_STRUCT.size + _blf.OBJ_HEADER_V1_STRUCT.size + _blf.CAN_MSG_STRUCT.size
-)
-
-
 class VirtualTimeBLFWriter(_blf.BLFWriter):
     """python-can's BLF writer with a fast path for virtual-time frames.
 
-    The file's start time is the virtual epoch itself (a whole second), so a
-    frame's object timestamp is its virtual time in nanoseconds, exactly; the
-    objects are the ones :meth:`on_message_received` would write, packed with
-    one struct call.
+    The file's start time is the virtual epoch (a whole second), so a frame's
+    object timestamp is its virtual time in nanoseconds, exactly. Data frames
+    go through :class:`canhil.logsink.BlfSink`, which packs the objects
+    :meth:`on_message_received` would write; error frames take python-can's
+    own path.
     """
 
     def __init__(self, file: Any, epoch: float, channel: int = 1, **kwargs: Any) -> None:
         super().__init__(file, channel=channel, **kwargs)
         self.epoch = epoch
-        self._ns_offset = 0
+        self.sink = BlfSink(self, epoch, channel)
 
     def write_frame(self, t_ns: int, frame: Frame) -> None:
         if frame.is_error:
+            self.sink.flush()
             self.on_message_received(to_message(self.epoch + t_ns * 1e-9, frame))
             return
-        if self.start_timestamp is None:
-            self.start_timestamp = int(self.epoch * 1000) / 1000
-            self._ns_offset = round((self.epoch - self.start_timestamp) * 1e9)
-        self.stop_timestamp = self.epoch + t_ns * 1e-9
-        arb_id = frame.arbitration_id | _blf.CAN_MSG_EXT if frame.is_extended else frame.arbitration_id
-        self._buffer.append(_BLF_CAN_OBJECT.pack(
-            b"LOBJ", 32, 1, 48, _blf.CAN_MESSAGE, _blf.TIME_ONE_NANS, 0, 0, t_ns + self._ns_offset,
-            self.channel, _blf.REMOTE_FLAG if frame.is_remote else 0, len(frame.data), arb_id, frame.data,
-        ))
-        self._buffer_size += 48
-        self.object_count += 1
-        if self._buffer_size >= self.max_container_size:
-            self._flush()
+        self.sink(t_ns, frame)
+
+    def stop(self) -> None:
+        self.sink.flush()
+        super().stop()
 
 
 def open_writer(path: str | Path, epoch: float = VIRTUAL_EPOCH) -> can.Listener:
@@ -135,6 +122,7 @@ class BusLog:
         self._writer = open_writer(self.path, epoch)
         self.frames = 0
         if isinstance(self._writer, VirtualTimeBLFWriter):
+            self._sink = self._writer.sink
             self.write = self._write_blf  # type: ignore[method-assign]
 
     def write(self, t_ns: int, frame: Frame) -> None:
@@ -143,7 +131,10 @@ class BusLog:
         self.frames += 1
 
     def _write_blf(self, t_ns: int, frame: Frame) -> None:
-        self._writer.write_frame(t_ns, frame)  # type: ignore[attr-defined]
+        if frame.is_error:
+            self._writer.write_frame(t_ns, frame)  # type: ignore[attr-defined]
+        else:
+            self._sink(t_ns, frame)
         self.frames += 1
 
     def write_message(self, msg: can.Message) -> None:

@@ -20,6 +20,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from mypy_extensions import mypyc_attr
+
 from canhil.codec import EncodeStats, MessageCodec, Network, Reception, RxMonitor
 from canhil.errors import UserError
 
@@ -65,6 +67,7 @@ def seconds_to_ns(seconds: float) -> int:
     return round(seconds * NS_PER_S)
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class Node:
     """Base class of every bus node.
 

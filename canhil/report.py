@@ -102,18 +102,31 @@ def write_index(groups: Sequence[Sequence[RunResult]], out_dir: Path, descriptio
         header = "".join(f"<th>{esc(r.controller)}{' (under test)' if k == 0 else ' (baseline)'}</th>"
                          for k, r in enumerate(g))
         parts.append(f"<table><tr><th>verdict</th><th>limit</th>{header}</tr>")
-        for k, v in enumerate(m.verdicts):
+        # rows by verdict name: a baseline may lack a verdict (or have its own)
+        by_name = [{v.name: v for v in r.verdicts} for r in g]
+        names = list(dict.fromkeys(v.name for r in g for v in r.verdicts))
+        for name in names:
+            v = next(d[name] for d in by_name if name in d)
             cells = []
-            for r in g:
-                if k < len(r.verdicts):
-                    rv = r.verdicts[k]
+            for d in by_name:
+                rv = d.get(name)
+                if rv is None:
+                    cells.append("<td>-</td>")
+                else:
                     cls = "PASS" if rv.passed else "FAIL"
                     cells.append(f"<td class='{cls}'>{rv.measured:.4g} {esc(rv.unit)}</td>")
-                else:
-                    cells.append("<td>-</td>")
             parts.append(f"<tr><td>{esc(v.name)}</td><td>{esc(v.comparison)} {v.limit:.4g} {esc(v.unit)}</td>"
                          f"{''.join(cells)}</tr>")
         parts.append("</table>")
+        metric_names = list(dict.fromkeys(k for r in g for k in r.metrics))
+        if metric_names:
+            parts.append("<details><summary>metrics</summary><table><tr><th>metric</th>"
+                         + "".join(f"<th>{esc(r.controller)}</th>" for r in g) + "</tr>")
+            for key in metric_names:
+                cells = "".join(f"<td>{r.metrics[key]:.4g}</td>" if key in r.metrics else "<td>-</td>"
+                                for r in g)
+                parts.append(f"<tr><td>{esc(key)}</td>{cells}</tr>")
+            parts.append("</table></details>")
         for r in g:
             log = os.path.relpath(r.log_path, out_dir)
             parts.append(f"<p>{esc(r.controller)}: log <code>{esc(log)}</code>, "

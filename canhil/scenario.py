@@ -5,15 +5,17 @@ A :class:`Scenario` builds its nodes (plant, ECU, tester) for a
 from its bus log by ``judge(log_path, config)``, which returns numbered
 :class:`Verdict` objects and extra metrics. A scenario may run several
 controllers: the first is the one under test, the others are baselines
-reported beside it. Scenarios register themselves in :data:`REGISTRY`
-(``hil_tests`` defines them).
+reported beside it. Once every controller has run, the scenario's optional
+``compare(main, baselines, config)`` adds the verdicts that need both
+("better than the baseline"): :meth:`Scenario.run_group` runs the lot.
+Scenarios register themselves in :data:`REGISTRY` (``hil_tests`` defines them).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -102,6 +104,8 @@ class RunResult:
 Judge = Callable[[Path, RunConfig], tuple[list[Verdict], dict[str, float]]]
 Builder = Callable[[RunConfig], list[Node]]
 Plotter = Callable[[Path, RunConfig, Path], list[Path]]
+Comparer = Callable[[RunResult, Sequence[RunResult], RunConfig], list[Verdict]]
+"""``compare(main, baselines, config)``: verdicts of the controller under test against its baselines."""
 
 
 @dataclass
@@ -122,6 +126,29 @@ class Scenario:
     """Whether baselines must pass their verdicts too (usually they are only reported)."""
     realtime_ok: bool = True
     """Whether the scenario can run in real time (needs no bus-level fault such as error frames)."""
+    compare: Comparer | None = None
+    """Verdicts comparing the controller under test with its baselines (run after all of them)."""
+
+    def baseline_dir(self, out_dir: Path, controller: str) -> Path:
+        """Where a baseline's run goes: ``out_dir/baseline-<controller>``."""
+        return out_dir / f"baseline-{controller}"
+
+    def run_group(self, config: RunConfig, out_dir: Path,
+                  controllers: Sequence[str] | None = None) -> list[RunResult]:
+        """Run every controller (default: :attr:`controllers`), the first in ``out_dir``,
+        the baselines beside it, then add the comparison verdicts (:meth:`finish`)."""
+        names = tuple(controllers) if controllers else self.controllers
+        results = []
+        for k, controller in enumerate(names):
+            sub = out_dir if k == 0 else self.baseline_dir(out_dir, controller)
+            results.append(self.run(replace(config, controller=controller), sub))
+        self.finish(results, config)
+        return results
+
+    def finish(self, results: list[RunResult], config: RunConfig) -> None:
+        """Append :attr:`compare`'s verdicts to the first result (needs at least one baseline)."""
+        if self.compare is not None and len(results) > 1:
+            results[0].verdicts.extend(self.compare(results[0], results[1:], config))
 
     def run(self, config: RunConfig, out_dir: Path, *, log_name: str = "log.blf") -> RunResult:
         """Run once in virtual time, write the log under ``out_dir`` and judge it."""

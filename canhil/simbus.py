@@ -16,11 +16,16 @@ import heapq
 import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import ClassVar, Final
 
 from canhil.faults import Babble, BusOff, ErrorFrames, FaultPlan, SendFaults
 from canhil.frames import ERROR_FRAME_BITS, INTERMISSION_BITS, frame_length_fast
 from canhil.node import Frame
 
+EV_END: Final = 0
+"""Event kinds on the runtime's queue (a frame ends, a delayed frame is queued, a wake-up)."""
+EV_ENQUEUE: Final = 2
+EV_ARBITRATE: Final = 3
 BUSOFF_RECOVERY_BITS = 128 * 11
 TEC_BUSOFF = 255
 
@@ -70,9 +75,9 @@ class SimBus:  # noqa: PLR0904
         Fault plan and the seed of its random generator.
     """
 
-    EV_END = 0
-    EV_ENQUEUE = 2
-    EV_ARBITRATE = 3
+    EV_END: ClassVar[int] = EV_END
+    EV_ENQUEUE: ClassVar[int] = EV_ENQUEUE
+    EV_ARBITRATE: ClassVar[int] = EV_ARBITRATE
 
     def __init__(
         self,

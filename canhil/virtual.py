@@ -14,16 +14,14 @@ import heapq
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Final
 
 from canhil.buslog import BusLog
 from canhil.faults import FaultPlan
 from canhil.node import NS_PER_S, Frame, Node, Task
-from canhil.simbus import SimBus
+from canhil.simbus import EV_ARBITRATE, EV_END, SimBus
 
-EV_END = SimBus.EV_END
-EV_TASK = 1
-EV_ENQUEUE = SimBus.EV_ENQUEUE
-EV_ARBITRATE = SimBus.EV_ARBITRATE
+EV_TASK: Final = 1
 
 FrameListener = Callable[[int, Frame], None]
 

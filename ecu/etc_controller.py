@@ -63,7 +63,7 @@ class EtcSmcGains:
     """a_b, rad/s²: the deceleration the surface asks for far from the target."""
     m1: float = 500.0
     """M1 of (67) (β of (45)–(46)), rad/s²: above the Coulomb level plus model errors."""
-    k_surface: float = 5.0
+    k_surface: float = 2.0
     """k of sgn_k(s_w) (§2.4), s/rad: the boundary layer is |s_w| ≲ 1/k."""
     reach: float = 100.0
     """q, 1/s: proportional part of the reaching law ṡ_w = −M1·sgn_k(s_w) − q·s_w."""
@@ -80,7 +80,7 @@ class EtcSmcGains:
     """|e| below which the plate may stay stuck (no escape: no stick-slip hunting)."""
     stuck_speed: float = 0.2
     """rad/s."""
-    current_pole: float = 0.4
+    current_pole: float = 0.6
     """Closed-loop pole of the discrete current layer (0: deadbeat s_z,k+1 = 0)."""
     observer_pole: float = 0.9
     """Eigenvalues of Φ22 + L·Φ12 of the speed observer (0: deadbeat, exact in n samples)."""
@@ -88,6 +88,9 @@ class EtcSmcGains:
     """Estimate a lumped constant acceleration d with the plate speed (n = 3) and cancel it."""
     disturbance_share: float = 1.0
     """Weight of the O(T²) disturbance estimate (17) in the current layer (0: off)."""
+    position_gain: float = 1.0
+    """Weight of the new measurement in the angle the law uses: x = ŷ + g·(y − ŷ), ŷ the
+    observer's one-step prediction (1: the raw sample; < 1 filters the sensor noise)."""
     ramp_jump_deg: float = 1.5
     """Setpoint changes up to this size are a ramp (their rate is ẋ_r of (66)); larger: a step."""
 
@@ -97,7 +100,7 @@ class EtcSmcGains:
 
         The poles keep their time constants (p → p^(T/1 ms)); above 1 ms the
         loop gains shrink with the longer hold so that the sampled loop stays
-        stable (C1 ∝ r^−½, q ∝ r^−¾, k ∝ r^−1.4 with r = T/1 ms): slower, but no
+        stable (C1 ∝ r^−½, q ∝ r^−¾, k ∝ r^−0.9 with r = T/1 ms): slower, but no
         limit cycle, at the long periods of a robustness sweep.
         """
         base = cls()
@@ -108,7 +111,7 @@ class EtcSmcGains:
         }
         if ratio > 1.0:
             values.update(c1=base.c1 * ratio**-0.5, reach=base.reach * ratio**-0.75,
-                          k_surface=base.k_surface * ratio**-1.4)
+                          k_surface=base.k_surface * ratio**-0.9)
         values.update(overrides)
         return replace(base, **values)  # type: ignore[arg-type]
 
@@ -140,7 +143,7 @@ class EtcPidGains:
             values.update(kp=base.kp * ratio**-0.75, kd=base.kd * ratio**-0.5,
                           ki=base.ki * ratio**-0.75)
         values.update(overrides)
-        return replace(base, **values)  # type: ignore[arg-type]
+        return replace(base, **values)
 
 
 class _PlateModel:
@@ -212,6 +215,8 @@ class _PlateModel:
     def reset(self) -> None:
         self.started = False
         self.voltage = 0.0
+        self.speed = 0.0
+        self.disturbance = 0.0
 
 
 class EtcSlidingModeController:
@@ -282,16 +287,23 @@ class EtcSlidingModeController:
         self.current_pole = g.current_pole
         self.disturbance_share = g.disturbance_share
         self.ramp_jump = g.ramp_jump_deg * DEG
+        self.position_gain = g.position_gain
         self._delay_key = -1
+        self._delay_cache: dict[float, tuple[float, float]] = {}
         self._set_delay(self.timing.delay_s)
         self.reset()
 
     def _set_delay(self, delay_s: float) -> None:
         period = self.timing.period_s
         delay_s = min(max(delay_s, 0.0), 0.95 * period)
+        cached = self._delay_cache.get(delay_s)
+        if cached is None:
+            cached = (math.exp(self.model.a33 * delay_s),
+                      math.exp(self.model.a33 * (period - delay_s)))
+            if len(self._delay_cache) < 256:
+                self._delay_cache[delay_s] = cached
         self.delay = delay_s
-        self.decay_delay = math.exp(self.model.a33 * delay_s)
-        self.decay_rest = math.exp(self.model.a33 * (period - delay_s))
+        self.decay_delay, self.decay_rest = cached
 
     @property
     def speed_estimate(self) -> float:
@@ -345,6 +357,8 @@ class EtcSlidingModeController:
         x = position_deg * DEG
         started = m.started
         v = m.observe(x, current_a)
+        if self.position_gain != 1.0 and started:
+            x -= (1.0 - self.position_gain) * m.observer.e_y
         d = self.delay
         if started:  # (17) on the current equation: measured minus predicted
             self.current_error = current_a - self.predicted_current

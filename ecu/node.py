@@ -61,6 +61,7 @@ LOOP_CONTROLLERS = {
     "pta": ("smc", "pid", "none"),
     "traction": ("smc", "dofsac", "optimal-dofsac", "none"),
 }
+RAD_TO_DEG = 180.0 / math.pi
 FRAME_BITS = 125
 """Typical stuffed length of an 8-byte classic frame with intermission (111–135 bits)."""
 
@@ -288,6 +289,55 @@ class EtcEcuNode(EcuNode):
         self._plausibility = n.plausibility_deg
         self._command = {"MotorVoltage": 0.0}
         self.position_deg = math.nan
+        self._two_frames = 2.0 * self.frame_s
+        self._late_ns = self.period_ns + self.period_ns // 2
+
+    def _run(self, t_ns: int) -> None:
+        """The 1 ms hot path, inlined: closed loop, fresh and plausible inputs; else the
+        general :meth:`EcuNode._run` (fallback, recovery, fault flags)."""
+        ctl = self.controller
+        sensor = self.sensor
+        last = sensor.last_good_ns
+        timeout = sensor.timeout_ns
+        if (self.mode is MODE_CLOSED_LOOP and ctl is not None and last is not None
+                and timeout is not None and sensor.good_streak >= sensor.recovery_frames
+                and t_ns - last <= timeout):
+            driver = self.driver
+            d_last = driver.last_good_ns
+            d_timeout = driver.timeout_ns
+            driver_ok = (d_last is not None and d_timeout is not None
+                         and driver.good_streak >= driver.recovery_frames
+                         and t_ns - d_last <= d_timeout)
+            default = self.default_setpoint_deg
+            if driver_ok or default is not None:
+                values = sensor.values
+                pos = values["ThrottlePosition"]
+                pos2 = (values["ThrottleSensor2"] - self._tps2_offset) / self._tps2_gain
+                limit = self._plausibility
+                if -limit < pos - pos2 < limit:
+                    previous = self._last_run_ns
+                    if previous is not None and t_ns - previous > self._late_ns:
+                        self.loop_overruns = min(
+                            255, self.loop_overruns + (t_ns - previous) // self.period_ns - 1)
+                    self._last_run_ns = t_ns
+                    self.steps += 1
+                    position = 0.5 * (pos + pos2) if self.fuse_sensors else pos
+                    self.position_deg = position
+                    setpoint = driver.values["ThrottleSetpoint"] if driver_ok else default
+                    self.setpoint_deg = setpoint  # type: ignore[assignment]
+                    delay = (t_ns - last) * 1e-9 + self._two_frames
+                    u = ctl.step(position, values["MotorCurrent"], setpoint, delay)  # type: ignore[arg-type]
+                    self.control_output = u
+                    command = self._command
+                    command["MotorVoltage"] = u
+                    self.send("ETC_Cmd", command)
+                    return
+        super()._run(t_ns)
+
+    def _estimates(self, t_ns: int) -> dict[str, float]:
+        if self.controller is not None:
+            self.estimates["PlateSpeedEstimate"] = self.controller.speed_estimate * RAD_TO_DEG
+        return super()._estimates(t_ns)
 
     def _plausible(self) -> bool:
         values = self.sensor.values
@@ -317,7 +367,6 @@ class EtcEcuNode(EcuNode):
         else:
             age = (t_ns - (sensor.last_good_ns or t_ns)) * 1e-9 + self.frame_s
             u = ctl.step(self.position_deg, values["MotorCurrent"], setpoint, age + self.frame_s)
-            self.estimates["PlateSpeedEstimate"] = ctl.speed_estimate * 57.29577951308232
         self.control_output = u
         command = self._command
         command["MotorVoltage"] = u

@@ -134,6 +134,8 @@ class TractionNominal:
     air_fuel_ratio: float = 14.6
     multiplier_min: float = 0.6
     """Below ≈ 0.6 the torque reduction needs ignition cut **[G]**."""
+    rev_limit_rpm: float = 6500.0
+    """The ECU's own fuel cut: above it the map gives the closed-throttle torque **[G]**."""
 
     @property
     def lumped_inertia(self) -> float:
@@ -311,5 +313,7 @@ def engine_torque_map(nominal: TractionNominal, *, max_rpm: float = 7000.0,
               - 0.0028 * spark**2 + 0.027 * n - 0.000107 * n**2 + 0.00048 * n * spark
               + 2.55 * spark * m_a - 0.05 * spark**2 * m_a)
     torque = torque * nominal.torque_scale
+    cut = rpm > nominal.rev_limit_rpm
+    torque[cut, :] = torque[cut, :1]
     table = tuple(tuple(float(v) for v in row) for row in torque)
     return TorqueMap(rpm_step, deg_step, len(rpm), len(deg), table)

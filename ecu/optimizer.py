@@ -72,6 +72,14 @@ class PeriodicSwitchingOptimizer:
         self._started = False
         self._two_pi_over_alpha = 2.0 * math.pi / alpha
 
+    def set_alpha(self, alpha: float) -> None:
+        """Change α (a slowly varying scale; the surfaces move with it)."""
+        if alpha != self.alpha:
+            if alpha <= 0.0:
+                raise ValueError(f"PeriodicSwitchingOptimizer: alpha={alpha} must be positive")
+            self.alpha = alpha
+            self._two_pi_over_alpha = 2.0 * math.pi / alpha
+
     @property
     def band_half_slope(self) -> float:
         """ġ/M: the sliding band is |∂f/∂x| < this."""

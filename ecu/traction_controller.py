@@ -163,21 +163,26 @@ class TractionSmcGains:
     reference_min_n: float = 500.0
     peak_memory_s: float = 1.0
     """The remembered largest force decays with this time constant (a μ drop is forgotten)."""
-    lam: float = 0.4
+    lam: float = 1.0
     """λ of Λ(e) = λ·e, 1/s, saturated at ``climb_max``: how fast g(t) climbs toward F_d^r."""
     climb_max: float = 5000.0
     """Saturation of Λ(e), N/s: with F_d^r far above the peak ġ = climb_max, which must stay
     below what the slip can deliver beyond the peak (|∂F/∂σ|·M/V), else no sliding."""
-    switching_gain: float = 2.0
+    switching_gain: float = 4.0
     """M, rad/s² of wheel acceleration: the slip moves at ±M/V."""
-    alpha_n: float = 300.0
-    """α of Φ(s) = sgn(sin(2π·s/α)), N."""
+    alpha_ratio: float = 0.2
+    """α of Φ(s) = sgn(sin(2π·s/α)) as a fraction of the largest force estimated lately: the
+    sampled force must move less than α/2 per period for the discrete sliding (the steep side
+    of the curve moves it by ≈ (∂F/∂σ)·M·T/V), and that scales with the surface like F."""
+    alpha_min_n: float = 50.0
     beta: float = 1.0
     """β = (B_max/B_min)^½; 1 because the torque map is corrected on line (see
     :class:`WheelForceEstimator`), √1.5 for an uncorrected ±20 % map."""
     delta_a: float = 0.0
     """δ_A, rad/s²: bound on the error of Â."""
     force_tau_s: float = 0.04
+    equivalent_tau_s: float = 0.0
+    """Extra filter of the force used in Â (0: none; a lagging Â lets the slip drift)."""
     min_speed_m_s: float = 1.0
 
 
@@ -202,7 +207,8 @@ class TractionSlidingModeController:
     A = −ā2·w + b̄2·F + a1·w·V − b1·F·w/V (52), B = ā3·T_e(w, Θ) (53). The law
     is u = B̂⁻¹·[−Â + γ·Φ(s)], Φ(s) = sgn(sin(2π·s/α)),
     γ = β·δ_A + (β − 1)·|Â| + M, s = e + ∫λ·e, e = F̂ − F^r, clipped to
-    [u_min, 1]. Since F^r is above the peak, e < 0 always and s = F̂ − g(t)
+    [u_min, 1]; the integral is frozen while the clipped multiplier cannot move the
+    slip the way Φ asks (anti-windup: a torque-limited launch keeps u = 1). Since F^r is above the peak, e < 0 always and s = F̂ − g(t)
     with ġ = λ·(F^r − F̂) > 0: the periodic-switching optimizer (1)–(3) acting
     on the slip, which holds F̂ in the band (55) around the unknown maximum.
     """
@@ -216,6 +222,7 @@ class TractionSlidingModeController:
         self.torque_map = torque_map or engine_torque_map(self.nominal)
         g = self.gains
         self.estimator = WheelForceEstimator(self.nominal, self.torque_map, period_s, g.force_tau_s)
+        self.slow_force = LowPass(max(g.equivalent_tau_s, 1e-9), period_s)
         self.memory_decay = math.exp(-period_s / g.peak_memory_s)
         self.radius = self.nominal.wheel_radius_m
         self.reset()
@@ -224,11 +231,13 @@ class TractionSlidingModeController:
         self.estimator.reset()
         g = self.gains
         # climb_rate is replaced every step by λ·(F^r − F̂); the value here only seeds it
-        self.switch = PeriodicSwitchingOptimizer(1.0, 1.0, g.alpha_n, self.period_s, 0.0)
+        self.switch = PeriodicSwitchingOptimizer(1.0, 1.0, g.alpha_min_n, self.period_s, 0.0)
         self.multiplier = 1.0
         self.surface = 0.0
         self.peak_memory = 0.0
         self.reference = self.gains.reference_min_n
+        self.slow_force.value = 0.0
+        self._first = True
 
     @property
     def force_estimate(self) -> float:
@@ -243,13 +252,18 @@ class TractionSlidingModeController:
         force = est.update(engine_rpm, throttle_deg, undriven_kmh * KMH_TO_M_S)
         w = engine_rpm * RPM_TO_RAD_S / nom.gear_ratio
         v = max(undriven_kmh * KMH_TO_M_S, g.min_speed_m_s) / self.radius
+        if self._first:
+            self.slow_force.value = force
+            self._first = False
+        slow = self.slow_force.update(force)
         b_hat = nom.a3_bar * est.torque
-        a_hat = (-nom.a2_bar * w + nom.b2_bar * force + nom.a1 * w * v
-                 - nom.b1 * force * w / v)
+        a_hat = (-nom.a2_bar * w + nom.b2_bar * slow + nom.a1 * w * v
+                 - nom.b1 * slow * w / v)
         self.peak_memory = max(force, self.peak_memory * self.memory_decay)
         self.reference = max(g.reference_ratio * self.peak_memory, g.reference_min_n)
         sw = self.switch
         sw.climb_rate = min(max(g.lam * (self.reference - force), 1e-9), g.climb_max)
+        sw.set_alpha(max(g.alpha_ratio * self.peak_memory, g.alpha_min_n))
         phi = sw.switching(force)
         self.surface = force - sw.g
         gamma = g.beta * g.delta_a + (g.beta - 1.0) * abs(a_hat) + g.switching_gain
@@ -257,6 +271,10 @@ class TractionSlidingModeController:
             u = (-a_hat + gamma * phi) / b_hat
         else:
             u = 1.0
+        if (u >= 1.0 and phi > 0.0) or (u <= nom.multiplier_min and phi < 0.0):
+            # anti-windup of ∫λe in (50): the multiplier is at its bound in the direction the
+            # switching asks for, so the target g(t) must not climb away from the force
+            sw.g -= sw.climb_rate * self.period_s
         u = min(max(u, nom.multiplier_min), 1.0)
         self.multiplier = u
         est.applied(u)

@@ -25,6 +25,10 @@ class MessageLog:
     crc_errors: int = 0
     counter_errors: int = 0
     dlc_errors: int = 0
+    lost_frames: int = 0
+    """Frames missing between good frames, from the alive-counter gaps (a timeout resynchronises)."""
+    error_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Times of the frames that failed the E2E check (CRC, DLC, repeated counter)."""
 
     def __getitem__(self, signal: str) -> np.ndarray:
         return self.signals[signal]
@@ -109,11 +113,15 @@ def load_log(path: str | Path, network: Network) -> LogData:
         codec = network[name]
         monitor = RxMonitor(codec)
         ts_list: list[float] = []
+        bad_t: list[float] = []
+        lost = 0
         values: dict[str, list[float]] = {s: [] for s in codec.signal_names}
         for t, payload in items:
             rx = monitor.receive(round(t * 1e9), payload)
             if rx.error is not None:
+                bad_t.append(t)
                 continue
+            lost += rx.lost
             ts_list.append(t)
             for s in codec.signal_names:
                 values[s].append(float(rx.values[s]))
@@ -122,6 +130,7 @@ def load_log(path: str | Path, network: Network) -> LogData:
             crc_errors=monitor.errors["crc"],
             counter_errors=monitor.errors["counter_repeated"] + monitor.errors["counter_skipped"],
             dlc_errors=monitor.errors["dlc"],
+            lost_frames=lost, error_t=np.asarray(bad_t),
         )
     cycles = {name: c.cycle_time_ns / 1e9 for name, c in network.messages.items() if c.cycle_time_ns}
     errors = int(np.count_nonzero(chunk.is_error))

@@ -14,11 +14,7 @@ SCENARIOS = load_scenarios()
 
 @pytest.mark.parametrize("name", list(SCENARIOS))
 def test_scenario_virtual(name: str, tmp_path: Path) -> None:
-    scenario = SCENARIOS[name]
-    results = []
-    for k, controller in enumerate(scenario.controllers):
-        sub = tmp_path if k == 0 else tmp_path / f"baseline-{controller}"
-        results.append(scenario.run(RunConfig(controller=controller), sub))
+    results = SCENARIOS[name].run_group(RunConfig(), tmp_path)
     assert results[0].passed, verdict_table([results]) + "\n" + failures([results])
 
 

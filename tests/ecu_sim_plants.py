@@ -451,7 +451,7 @@ class EtcTestPlantNode(Node):
         return {"ThrottlePosition": pos, "ThrottleSensor2": 4.5 - 0.04 * pos, "MotorCurrent": cur}
 
 
-class TesterNode(Node):
+class DriverNode(Node):
     """Sends ``Driver_Cmd`` every 10 ms with ``setpoint(t)``."""
 
     def __init__(self, network: Network, setpoint: Callable[[float], float]) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import fields
+from typing import Any
 
 from canhil.cli.common import add_bus_arguments, bus_from_args, parse_params
 from canhil.codec import default_network
@@ -26,7 +27,7 @@ from ecu.nominal import EtcNominal, PtaNominal, TractionNominal
 from ecu.pta_controller import PtaPidGains, PtaSmcGains
 from ecu.traction_controller import DofsacGains, OptimalDofsacGains, TractionSmcGains
 
-PARAMETER_SOURCES = {
+PARAMETER_SOURCES: dict[str, tuple[Any, ...]] = {
     "etc": (EtcNominal(), EtcSmcGains(), EtcPidGains()),
     "pta": (PtaNominal(), PtaSmcGains(), PtaPidGains()),
     "traction": (TractionNominal(), TractionSmcGains(), DofsacGains(), OptimalDofsacGains()),

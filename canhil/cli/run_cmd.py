@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from canhil.cli.common import add_bus_arguments, parse_params
@@ -75,21 +76,21 @@ def run(args: argparse.Namespace) -> int:
     groups: list[list[RunResult]] = []
     for scenario in scenarios:
         controllers = (args.controller,) if args.controller else scenario.controllers
-        results = []
-        for k, controller in enumerate(controllers):
-            config = RunConfig(seed=base.seed, controller=controller, params=dict(base.params),
-                               bitrate=base.bitrate, faults=base.faults, network=base.network,
-                               realtime=args.realtime)
-            sub = args.out / scenario.name
-            if k > 0:
-                sub = sub / f"baseline-{controller}"
-            if args.realtime:
-                result, _ = run_realtime(scenario, config, sub, interface=args.interface, channel=args.channel,
+        config = RunConfig(seed=base.seed, params=dict(base.params), bitrate=base.bitrate, faults=base.faults,
+                           network=base.network, realtime=args.realtime)
+        out = args.out / scenario.name
+        if args.realtime:
+            results: list[RunResult] = []
+            for k, controller in enumerate(controllers):
+                sub = out if k == 0 else scenario.baseline_dir(out, controller)
+                result, _ = run_realtime(scenario, replace(config, controller=controller), sub,
+                                         interface=args.interface, channel=args.channel,
                                          bitrate=args.bitrate if args.bitrate != 500_000 else None,
                                          faults=args.faults, params=args.param, priority=args.rt_priority)
                 results.append(result)
-            else:
-                results.append(scenario.run(config, sub))
+            scenario.finish(results, config)
+        else:
+            results = scenario.run_group(config, out, controllers)
         write_json(results, args.out / scenario.name / "report.json",
                    {"scenario": scenario.name, "description": scenario.description, "seed": args.seed})
         groups.append(results)

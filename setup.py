@@ -1,0 +1,54 @@
+"""Build script: compiles the bench's hot modules with mypyc where it can.
+
+The virtual-time loop (frame lengths, the simulated bus, the scheduler, the
+node API and the codec) runs about twice as fast compiled. Compilation is
+optional: set ``CANHIL_PURE_PYTHON=1`` to skip it, and a failed compilation
+falls back to pure Python with a warning. ``canhil/_native.json`` records
+the hash of every compiled source; at import, ``canhil._native`` loads the
+pure-Python sources instead when they changed since the build (so an edited
+module is never shadowed by a stale extension).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+from pathlib import Path
+
+from setuptools import setup
+
+COMPILED = [
+    "canhil/e2e.py",
+    "canhil/frames.py",
+    "canhil/faults.py",
+    "canhil/node.py",
+    "canhil/codec.py",
+    "canhil/simbus.py",
+    "canhil/virtual.py",
+    "canhil/logsink.py",
+]
+
+
+def _ext_modules() -> list:
+    manifest = Path(__file__).parent / "canhil" / "_native.json"
+    if os.environ.get("CANHIL_PURE_PYTHON") == "1":
+        manifest.unlink(missing_ok=True)
+        return []
+    try:
+        from mypyc.build import mypycify
+
+        modules = mypycify(COMPILED, opt_level="3", group_name="canhil_native")
+        for ext in modules:
+            ext.optional = True  # a C compiler failure leaves the pure-Python modules in charge
+    except Exception as exc:  # compilation is an optimisation, never a requirement
+        print(f"canhil: mypyc compilation unavailable ({exc}); installing pure Python", file=sys.stderr)
+        manifest.unlink(missing_ok=True)
+        return []
+    hashes = {p[:-3].replace("/", "."): hashlib.sha256(Path(p).read_bytes()).hexdigest() for p in COMPILED}
+    manifest.write_text(json.dumps(hashes, indent=1, sort_keys=True) + "\n")
+    return modules
+
+
+setup(ext_modules=_ext_modules())

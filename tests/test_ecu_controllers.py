@@ -1,0 +1,291 @@
+"""Each controller against an in-test model of its plant (tests/ecu_sim_plants.py, written
+from the paper's equations; not :mod:`plant_emulator`)."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import pytest
+from ecu_sim_plants import (
+    EtcPhysics,
+    EtcSensors,
+    PtaPhysics,
+    TractionPhysics,
+    calibrated_map,
+    engine_torque,
+    peak_coefficient,
+    run_etc,
+    run_pta,
+    run_traction,
+    staircase,
+    step_metrics,
+)
+
+from ecu.etc_controller import (
+    EtcPidController,
+    EtcSlidingModeController,
+    EtcSmcGains,
+    EtcTiming,
+)
+from ecu.nominal import TractionNominal
+from ecu.pta_controller import VALVE_STATES, PtaPidController, PtaSlidingModeController
+from ecu.traction_controller import (
+    DofsacController,
+    OptimalDofsacController,
+    TractionSlidingModeController,
+)
+
+# -- electronic throttle -----------------------------------------------------------
+
+STEP_TIMES = [0.0, 0.05, 0.35, 0.65]
+STEP_VALUES = [11.0, 80.0, 20.0, 50.0]
+PLANT_NOISE = EtcSensors(0.035, 0.01)
+"""σ of the fused TPS pair (0.05° each) and of the current sense."""
+
+
+def etc_steps(controller: EtcSlidingModeController | EtcPidController,
+              physics: EtcPhysics | None = None, sensors: EtcSensors | None = None,
+              period_s: float = 1e-3, compute_delay_s: float = 0.5e-3,
+              actuation_delay_s: float = 0.25e-3) -> tuple[list, Any]:
+    run = run_etc(controller.step, staircase(STEP_TIMES, STEP_VALUES), 0.95, physics=physics,
+                  sensors=sensors or replace(PLANT_NOISE), period_s=period_s,
+                  compute_delay_s=compute_delay_s, actuation_delay_s=actuation_delay_s)
+    bounds = list(zip(STEP_TIMES[1:], [*STEP_TIMES[2:], 0.95], strict=True))
+    return [step_metrics(run, a, b) for a, b in bounds], run
+
+
+def test_etc_smc_meets_the_step_targets_with_stiction() -> None:
+    """limp-home → 80° → 20° → 50° with Coulomb friction (Karnopp stick-slip) and the preload:
+    settle ±0.5° ≤ 120 ms, overshoot ≤ 2°, steady error ≤ 0.1°, no limit cycle."""
+    metrics, run = etc_steps(EtcSlidingModeController())
+    for m in metrics:
+        assert m.settle_s <= 0.120
+        assert m.overshoot_deg <= 2.0
+        assert m.steady_error_deg <= 0.1
+        assert m.limit_cycle_deg <= 0.1
+    assert np.abs(run.voltage).max() <= 12.0
+
+
+def test_etc_smc_beats_pid_baseline() -> None:
+    smc, _ = etc_steps(EtcSlidingModeController())
+    pid, _ = etc_steps(EtcPidController())
+    settle_better = max(m.settle_s for m in smc) < max(m.settle_s for m in pid)
+    steady_better = max(m.steady_error_deg for m in smc) < max(m.steady_error_deg for m in pid)
+    assert settle_better or steady_better
+    assert max(m.steady_error_deg for m in smc) < 0.5 * max(m.steady_error_deg for m in pid)
+
+
+def test_etc_current_does_not_chatter_at_the_held_angle() -> None:
+    """The discrete second layer (equivalent control, not ±M switching): at the held angle the
+    current ripple is a fraction of an ampere, where ±12 V switching would give several."""
+    _, run = etc_steps(EtcSlidingModeController())
+    hold = (run.t > 0.25) & (run.t < 0.35)
+    assert run.current[hold].std() < 0.35
+    assert np.abs(np.diff(run.voltage[hold])).max() < 12.0
+
+
+@pytest.mark.parametrize("friction", [0.5, 1.5])
+def test_etc_smc_robust_to_friction(friction: float) -> None:
+    physics = replace(EtcPhysics(), coulomb=0.284 * friction)
+    metrics, _ = etc_steps(EtcSlidingModeController(), physics=physics)
+    assert max(m.settle_s for m in metrics) <= 0.120
+    assert max(m.steady_error_deg for m in metrics) <= 0.1
+
+
+def test_etc_small_steps_break_stiction() -> None:
+    """0.2° steps from rest: each needs a breakaway through the Coulomb band."""
+    values = [30.0, 30.0, 30.2, 30.4, 30.2, 11.2, 11.0, 10.8]
+    times = [0.25 * i for i in range(len(values))]
+    ctl = EtcSlidingModeController()
+    run = run_etc(ctl.step, staircase(times, values), 0.25 * len(values), start_deg=30.0,
+                  sensors=replace(PLANT_NOISE))
+    for start, target in zip(times[2:], values[2:], strict=True):
+        m = step_metrics(run, start, start + 0.25, band_deg=0.1)
+        assert m.steady_error_deg <= 0.1, (target, m)
+        assert m.settle_s <= 0.15, (target, m)
+
+
+def test_etc_tracks_a_sine_across_limp_home() -> None:
+    ctl = EtcSlidingModeController()
+
+    def ref(t: float) -> float:  # Driver_Cmd updates every 10 ms
+        return 15.0 + 6.0 * math.sin(2 * math.pi * math.floor(t / 0.01) * 0.01)
+
+    run = run_etc(ctl.step, ref, 2.0, start_deg=15.0, sensors=replace(PLANT_NOISE))
+    true_ref = 15.0 + 6.0 * np.sin(2 * np.pi * run.t)
+    tail = run.t > 0.5
+    rms = float(np.sqrt(np.mean((run.angle_true_deg[tail] - true_ref[tail]) ** 2)))
+    assert rms < 0.15
+
+
+@pytest.mark.parametrize("period", [0.5e-3, 2e-3])
+def test_etc_other_periods(period: float) -> None:
+    timing = EtcTiming(period, min(0.5e-3, period / 3), min(0.25e-3, period / 3))
+    ctl = EtcSlidingModeController(timing=timing)
+    metrics, _ = etc_steps(ctl, period_s=period, compute_delay_s=timing.sample_age_s,
+                           actuation_delay_s=timing.actuation_delay_s)
+    assert max(m.settle_s for m in metrics) <= 0.12
+    assert max(m.steady_error_deg for m in metrics) <= 0.1
+
+
+def test_etc_gains_for_period_keep_pole_time_constants() -> None:
+    g1 = EtcSmcGains.for_period(1e-3)
+    g5 = EtcSmcGains.for_period(5e-3)
+    assert g5.observer_pole == pytest.approx(g1.observer_pole**5)
+    assert g5.c1 < g1.c1 and g5.k_surface < g1.k_surface
+
+
+def test_etc_step_cost() -> None:
+    """Plain floats: a 1 ms step costs a few µs (budget 10 µs; asserted loosely)."""
+    ctl = EtcSlidingModeController()
+    best = math.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for k in range(2000):
+            ctl.step(30.0 + 0.01 * (k % 5), 1.2, 30.0)
+        best = min(best, (time.perf_counter() - t0) / 2000)
+    assert best < 20e-6
+
+
+def test_etc_reset_reinitializes() -> None:
+    ctl = EtcSlidingModeController()
+    for _ in range(50):
+        ctl.step(40.0, 2.0, 40.0)
+    ctl.reset()
+    assert ctl.speed_estimate == 0.0
+    u = ctl.step(40.0, 0.0, 40.0)
+    assert abs(u) <= 12.0
+
+
+# -- traction ------------------------------------------------------------------------
+
+TRACTION = TractionPhysics(torque_scale=1.75)
+ECU_MAP = calibrated_map(TRACTION)
+NOMINAL = TractionNominal()
+
+
+def throttle_for(torque_over_need: float, surface: str, rpm: float = 2500.0) -> float:
+    """The throttle whose torque at u = 1 is ``torque_over_need`` × what the peak force needs."""
+    need = (torque_over_need * TRACTION.normal_load * peak_coefficient(surface)
+            * TRACTION.radius / TRACTION.gear)
+    for th in np.arange(0.5, 90.0, 0.25):
+        if engine_torque(TRACTION, rpm * 2 * math.pi / 60, th) >= need:
+            return float(th)
+    return 90.0
+
+
+SCENARIOS = {
+    "wet": (lambda t: "wet", throttle_for(1.35, "wet"), 3.0),
+    "snow": (lambda t: "snow", throttle_for(1.35, "snow"), 3.0),
+    "wet_ice_dry": (lambda t: "wet" if t < 1.5 else ("ice" if t < 2.5 else "dry"),
+                    throttle_for(1 / 0.65, "wet"), 4.0),
+}
+
+
+class NoControl:
+    force_estimate = math.nan
+
+    def step(self, *args: float) -> float:
+        return 1.0
+
+
+def mean_force_ratio(controller: Any, scenario: str, seed: int = 5) -> tuple[float, dict]:
+    surface, throttle, duration = SCENARIOS[scenario]
+    run = run_traction(controller.step, surface, lambda t: throttle, duration,
+                       physics=TRACTION, seed=seed,
+                       force_estimate=lambda: controller.force_estimate)
+    after = run["t"] >= 1.0
+    return float(np.mean(run["force"][after] / run["peak"][after])), run
+
+
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_scenarios_have_authority(scenario: str) -> None:
+    """A constant multiplier in [u_min, 1] holds the peak force at mid rpm (issue 5's rule)."""
+    surface, throttle, _ = SCENARIOS[scenario]
+    for surf in {surface(t) for t in (0.0, 2.0, 3.0)} - {"ice"}:
+        need = TRACTION.normal_load * peak_coefficient(surf) * TRACTION.radius / TRACTION.gear
+        torque = engine_torque(TRACTION, 2500 * 2 * math.pi / 60, throttle)
+        assert TRACTION.multiplier_min * torque < need < torque
+
+
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_traction_smc_holds_force_near_peak(scenario: str) -> None:
+    """§3.2: mean force ≥ 90 % of the surface's peak after the first second, better than no
+    control and than fixed-threshold DOFSAC."""
+    smc, run = mean_force_ratio(TractionSlidingModeController(NOMINAL, torque_map=ECU_MAP), scenario)
+    none, _ = mean_force_ratio(NoControl(), scenario)
+    dofsac, _ = mean_force_ratio(DofsacController(NOMINAL), scenario)
+    assert smc >= 0.9
+    assert smc > none
+    assert smc > dofsac
+    assert np.all((run["u"] >= TRACTION.multiplier_min) & (run["u"] <= 1.0))
+
+
+@pytest.mark.parametrize("seed", [6, 7])
+@pytest.mark.parametrize("map_gain", [0.8, 1.15])
+def test_traction_smc_robust_to_torque_map_error(seed: int, map_gain: float) -> None:
+    ctl = TractionSlidingModeController(NOMINAL, torque_map=calibrated_map(TRACTION, map_gain))
+    ratio, _ = mean_force_ratio(ctl, "wet", seed)
+    assert ratio >= 0.9
+
+
+def test_traction_force_estimate_tracks_truth() -> None:
+    ctl = TractionSlidingModeController(NOMINAL, torque_map=ECU_MAP)
+    _, run = mean_force_ratio(ctl, "wet")
+    after = run["t"] >= 0.5
+    err = run["force_est"][after] - run["force"][after]
+    assert float(np.sqrt(np.mean(err**2))) < 0.06 * float(np.mean(run["peak"]))
+
+
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_optimal_dofsac_no_worse_than_fixed(scenario: str) -> None:
+    """§3.3: moving the threshold by the optimizer does at least as well as the fixed one."""
+    optimal, _ = mean_force_ratio(OptimalDofsacController(NOMINAL, torque_map=ECU_MAP), scenario)
+    fixed, _ = mean_force_ratio(DofsacController(NOMINAL), scenario)
+    assert optimal >= fixed - 0.005
+    if scenario == "wet":
+        assert optimal > fixed + 0.02
+
+
+# -- pneumatic throttle actuator ---------------------------------------------------------
+
+PTA_TIMES = [0.0, 0.2, 2.2, 4.2, 6.2]
+PTA_VALUES = [7.0, 40.0, 70.0, 20.0, 50.0]
+
+
+def pta_run(controller: PtaSlidingModeController | PtaPidController,
+            physics: PtaPhysics | None = None) -> dict:
+    return run_pta(controller.step, staircase(PTA_TIMES, PTA_VALUES), 8.2, physics=physics,
+                   rate_estimate=lambda: controller.rate_estimate)
+
+
+@pytest.mark.parametrize("physics", [PtaPhysics(), replace(PtaPhysics(), vacuum_wn=11.0,
+                                                           vent_wn=15.0, leak_rate=1.0)])
+def test_pta_settles_in_its_band(physics: PtaPhysics) -> None:
+    """§5: s = ė + k·e with VACUUM/VENT and HOLD: every step enters its ±2° band within 0.4 s
+    and stays in it (half the move of one 10 ms valve pulse, the finest the valves make)."""
+    ctl = PtaSlidingModeController()
+    run = pta_run(ctl, physics)
+    for start, end in zip(PTA_TIMES[1:], [*PTA_TIMES[2:], 8.2], strict=True):
+        sel = (run["t"] >= start) & (run["t"] < end)
+        t = run["t"][sel] - start
+        err = np.abs(run["angle"][sel] - run["setpoint"][sel][-1])
+        outside = np.nonzero(err > 2.0)[0]
+        settle = t[outside[-1] + 1] if len(outside) else 0.0
+        assert settle <= 0.4  # the last excursion beyond ±2° ends by then
+        assert float(np.mean(err[t > 1.0])) <= 1.5
+    assert set(run["valve"]) <= set(VALVE_STATES)
+
+
+def test_pta_switches_less_than_pid_and_estimates_rate() -> None:
+    smc = pta_run(PtaSlidingModeController())
+    pid = pta_run(PtaPidController())
+    switches = {name: int(np.sum(r["valve"][1:] != r["valve"][:-1]))
+                for name, r in (("smc", smc), ("pid", pid))}
+    assert switches["smc"] < switches["pid"]
+    rate_rms = float(np.sqrt(np.mean((smc["rate"] - smc["rate_est"]) ** 2)))
+    assert rate_rms < 10.0

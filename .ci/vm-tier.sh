@@ -34,8 +34,10 @@ SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 
 start=$(date +%s)
+INNER_SCRIPT=""
 finish() {
     local rc=$?
+    if [ -n "$INNER_SCRIPT" ]; then rm -f "$INNER_SCRIPT"; fi
     log "socketcan tier ($1) took $(( $(date +%s) - start )) s, exit status $rc"
     exit "$rc"
 }
@@ -90,28 +92,33 @@ esac
 RODIRS=()
 for dir in "${FAST_DIRS[@]}"; do RODIRS+=(--rodir "$dir=$dir"); done
 
+# The guest's script goes in a file: vng passes --exec on the kernel command line
+# (base64), and a script longer than about 1.5 kB silently hangs the guest's boot.
 # Inside the guest only PATH, HOME, PWD and TERM come from virtme: set the rest here.
 # HOME (/root) is read-only there; /tmp is a throw-away overlay over the host's /tmp;
 # the checkout is shared read-write (so reports written there come back).
-INNER="set -e
+INNER_SCRIPT="$(mktemp "${TMPDIR:-/tmp}/vm-tier.XXXXXX.sh")"
+cat > "$INNER_SCRIPT" <<EOF_INNER
+set -e
 for dir in ${FAST_DIRS[*]}; do
-    tag=\$(awk -v d=\"\$dir\" '\$2 == d && \$3 == \"9p\" {print \$1}' /proc/mounts | tail -n 1)
-    if [ -n \"\$tag\" ] && umount \"\$dir\"; then
-        mount -t 9p -o ro,trans=virtio,version=9p2000.L,access=any,msize=524288,cache=loose \\
-            \"\$tag\" \"\$dir\"
+    tag=\$(awk -v d="\$dir" '\$2 == d && \$3 == "9p" {print \$1}' /proc/mounts | tail -n 1)
+    if [ -n "\$tag" ] && umount "\$dir"; then
+        mount -t 9p -o ro,trans=virtio,version=9p2000.L,access=any,msize=524288,cache=loose "\$tag" "\$dir"
     fi
 done
 export PATH='$VENV/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin'
 export VIRTUAL_ENV='$VENV' CANHIL_REQUIRE_SOCKETCAN=1 PYTHONUNBUFFERED=1 LANG=C.UTF-8
 export HOME=/tmp/home MPLBACKEND=Agg
-mkdir -p \"\$HOME\"
+mkdir -p "\$HOME"
 cd '$CHECKOUT'
 modprobe vcan
 ip link add dev vcan0 type vcan
 ip link set dev vcan0 mtu 16
 ip link set dev vcan0 up
-echo \"vm-tier: guest up after \$(cut -d' ' -f1 /proc/uptime) s (\$(uname -r), \$(nproc) CPUs, clocksource \$(cat /sys/devices/system/clocksource/clocksource0/current_clocksource))\" >&2
-$TIER_CMD ${*:+$(printf '%q ' "$@")}"
+echo "vm-tier: guest up after \$(cut -d' ' -f1 /proc/uptime) s (\$(uname -r), \$(nproc) CPUs," \
+    "clocksource \$(cat /sys/devices/system/clocksource/clocksource0/current_clocksource))" >&2
+$TIER_CMD ${*:+$(printf '%q ' "$@")}
+EOF_INNER
 
 trap 'finish VM' EXIT
 # qemu opens /proc/self/fd/1 and /proc/self/fd/2 with O_TRUNC: a stdout or stderr
@@ -120,7 +127,7 @@ set +e
 PATH="$VENV/bin:$PATH" timeout --kill-after=30 "$TIER_TIMEOUT" \
     vng --disable-kvm --run "$KERNEL" --memory "$VM_MEMORY" --cpus "$VM_CPUS" \
         --append "tsc=reliable" --rwdir "$CHECKOUT" "${RODIRS[@]}" --cwd "$CHECKOUT" \
-        --exec "$INNER" 2>&1 </dev/null | cat
+        --exec "bash $INNER_SCRIPT" 2>&1 </dev/null | cat
 rc=${PIPESTATUS[0]}
 set -e
 if [ "$rc" -eq 124 ]; then log "time limit of $TIER_TIMEOUT s hit"; fi

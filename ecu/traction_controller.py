@@ -206,11 +206,14 @@ class TractionSlidingModeController:
     undriven wheels), the slow model gives σ̇ = (A + B·u)/V (51) with
     A = −ā2·w + b̄2·F + a1·w·V − b1·F·w/V (52), B = ā3·T_e(w, Θ) (53). The law
     is u = B̂⁻¹·[−Â + γ·Φ(s)], Φ(s) = sgn(sin(2π·s/α)),
-    γ = β·δ_A + (β − 1)·|Â| + M, s = e + ∫λ·e, e = F̂ − F^r, clipped to
-    [u_min, 1]; the integral is frozen while the clipped multiplier cannot move the
-    slip the way Φ asks (anti-windup: a torque-limited launch keeps u = 1). Since F^r is above the peak, e < 0 always and s = F̂ − g(t)
-    with ġ = λ·(F^r − F̂) > 0: the periodic-switching optimizer (1)–(3) acting
-    on the slip, which holds F̂ in the band (55) around the unknown maximum.
+    γ = β·δ_A + (β − 1)·|Â| + M, s = e + ∫λ·e, e = F̂ − F^r, clipped to [u_min, 1].
+    F^r is kept a fixed ratio above the largest force estimated lately, so it is above
+    the peak of whatever surface the tire is on: e < 0 always and s = F̂ − g(t) with
+    ġ = λ·(F^r − F̂) > 0, the periodic-switching optimizer (1)–(3) acting on the slip,
+    which holds F̂ in the band (55) around the unknown maximum. α scales with the force
+    (the sampled force must move less than α/2 per period), and the integral is frozen
+    while the clipped multiplier cannot move the slip the way Φ asks (anti-windup: a
+    torque-limited launch keeps u = 1).
     """
 
     def __init__(self, nominal: TractionNominal | None = None, period_s: float = 0.01,

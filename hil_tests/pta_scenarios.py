@@ -1,0 +1,146 @@
+"""Pneumatic throttle actuator scenarios (§5): the three-state valve under SMC vs a PID.
+
+The loop: ``PtaPlantNode`` (two identified second-order models switched by
+the valve, a leak in HOLD) and the ECU's PTA loop at 10 ms, the tester
+sending the setpoint in ``Driver_Cmd``. The valve only has three states and
+the sensor 0.2 deg of noise, so the bands are wider than the electronic
+throttle's: settle to +-2 deg, steady error <= 1 deg. Settling, overshoot
+and steady error come from the truth ``Plant_TruthThrottle.PlateAngle``
+(10 ms, the sensor's own rate); valve activity from ``PTA_ValveCmd``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from canhil.node import Node
+from canhil.scenario import RunConfig, RunResult, Scenario, Verdict, register
+from hil_tests.common import (
+    better_than,
+    bus_verdicts,
+    controller_of,
+    estimator_error,
+    log_of,
+    route_params,
+    setpoint_steps,
+)
+from hil_tests.logdata import LogData
+from hil_tests.metrics import step_metrics
+from hil_tests.plots import pta_plot
+from hil_tests.tester import Profile, Tester, steps
+
+CONTROLLERS = ("smc", "pid")
+LOOP_MESSAGES = ("PTA_ValveCmd", "PTA_Sensor", "Driver_Cmd", "Plant_TruthThrottle", "ECU_Status", "ECU_Estimates")
+CLOSED_DEG = 7.0
+SETTLE_BAND_DEG = 2.0
+SETTLE_LIMIT_S = 0.4
+"""The vacuum stroke covers 90 % in 0.30 s (open loop): 0.4 s leaves a period or two to stop on target."""
+OVERSHOOT_LIMIT_DEG = 2.0
+STEADY_LIMIT_DEG = 1.0
+"""A 10 ms valve pulse moves the throttle by about a degree near the middle of the stroke."""
+SWITCH_RATE_LIMIT_HZ = 10.0
+"""Valve state changes per second (valve wear): fewer than one per ten periods on average."""
+RATE_ESTIMATE_LIMIT = 0.5
+"""RMS error of the throttle-rate estimate over the RMS rate (the 0.2 deg noise, differentiated, dominates)."""
+REALTIME_SETTLE_EXTRA_S = 0.03
+REALTIME_ANGLE_EXTRA_DEG = 0.3
+
+
+def pta_nodes(config: RunConfig, setpoint: Profile, *, default_controller: str = "smc") -> list[Node]:
+    """Plant, ECU (10 ms) and tester of the pneumatic throttle loop."""
+    from ecu.node import make_ecu_node
+    from plant_emulator import PtaParams, PtaPlantNode, with_overrides
+
+    p = route_params("pta", config.params)
+    net = config.net()
+    plant = PtaPlantNode(net, with_overrides(PtaParams(), p.plant), seed=config.seed)
+    ecu = make_ecu_node("pta", controller_of(config, default_controller), network=net,
+                        period_s=p.ecu_period_s, params=p.ecu)
+    return [plant, ecu, Tester(net, setpoint=setpoint)]
+
+
+def valve_switches(log: LogData, after: float = 0.0, until: float = math.inf) -> int:
+    cmd = log["PTA_ValveCmd"]
+    sel = (cmd.t >= after) & (cmd.t < until)
+    v = cmd["Valve"][sel] if cmd.t.size else np.zeros(0)
+    return int(np.count_nonzero(np.diff(v))) if v.size > 1 else 0
+
+
+def rate_estimate_verdict(log: LogData) -> tuple[Verdict, dict[str, float]]:
+    err, rel = estimator_error(log, ("ECU_Estimates", "ThrottleRateEstimate"), ("Plant_TruthThrottle", "PlateSpeed"))
+    return (Verdict("throttle-rate estimate error (RMS / RMS rate)", rel, "<=", RATE_ESTIMATE_LIMIT),
+            {"rate_estimate_rms_deg_s": err})
+
+
+# -- pta_step ---------------------------------------------------------------------
+
+STEP_TIMES = (0.0, 0.1, 1.1, 2.1, 3.1)
+STEP_ANGLES = (CLOSED_DEG, 40.0, 20.0, 60.0, 30.0)
+STEP_DURATION_S = 4.1
+
+
+def build_step(config: RunConfig) -> list[Node]:
+    return pta_nodes(config, steps(STEP_TIMES, STEP_ANGLES))
+
+
+def judge_step(log_path: Path, config: RunConfig) -> tuple[list[Verdict], dict[str, float]]:
+    log = log_of(log_path, config)
+    truth = log["Plant_TruthThrottle"]
+    rt = config.realtime
+    metrics: dict[str, float] = {}
+    worst = {"settle": -math.inf, "overshoot": -math.inf, "steady": -math.inf}
+    found = setpoint_steps(log)
+    for st in found:
+        m = step_metrics(truth.t, truth["PlateAngle"], st.t, st.t_end, st.target, st.start, band=SETTLE_BAND_DEG)
+        key = f"{st.start:g}->{st.target:g}"
+        metrics[f"settle_s[{key}]"] = m.settle_time
+        metrics[f"overshoot_deg[{key}]"] = m.overshoot
+        metrics[f"steady_deg[{key}]"] = m.steady_error
+        worst["settle"] = max(worst["settle"], m.settle_time)
+        worst["overshoot"] = max(worst["overshoot"], m.overshoot)
+        worst["steady"] = max(worst["steady"], m.steady_error)
+    switches = valve_switches(log)
+    rate = switches / max(log.duration, 1e-9)
+    verdicts = [
+        Verdict(f"settle time to +-{SETTLE_BAND_DEG:g} deg (worst step)", worst["settle"], "<=",
+                SETTLE_LIMIT_S + (REALTIME_SETTLE_EXTRA_S if rt else 0.0), "s"),
+        Verdict("steady error (worst step)", worst["steady"], "<=",
+                STEADY_LIMIT_DEG + (REALTIME_ANGLE_EXTRA_DEG if rt else 0.0), "deg"),
+        Verdict("overshoot (worst step)", worst["overshoot"], "<=", OVERSHOOT_LIMIT_DEG, "deg"),
+        Verdict("valve switching rate", rate, "<=", SWITCH_RATE_LIMIT_HZ, "1/s"),
+        Verdict("steps seen in Driver_Cmd", len(found), ">=", len(STEP_ANGLES) - 1),
+    ]
+    est, est_m = rate_estimate_verdict(log)
+    bus, bus_m = bus_verdicts(log, config, LOOP_MESSAGES)
+    metrics["valve_switches"] = float(switches)
+    return [*verdicts, est, *bus], {**metrics, **est_m, **bus_m}
+
+
+def compare_step(main: RunResult, baselines: Sequence[RunResult], config: RunConfig) -> list[Verdict]:
+    return [better_than(main, baselines, ("settle time to +-2 deg (worst step)", "steady error (worst step)",
+                                          "valve switching rate"), against="pid")]
+
+
+def plot_pta(name: str) -> Callable[[Path, RunConfig, Path], list[Path]]:
+    def plot(log_path: Path, config: RunConfig, out_dir: Path) -> list[Path]:
+        return pta_plot(log_path, config, out_dir, name)
+
+    return plot
+
+
+PTA_STEP = register(Scenario(
+    name="pta_step",
+    description="pneumatic throttle steps 7 -> 40 -> 20 -> 60 -> 30 deg with a 3-state valve: settle to +-2 deg "
+                "within 0.4 s, overshoot <= 2 deg, steady error <= 1 deg, <= 10 valve switches/s; "
+                "SMC beats the PID baseline",
+    duration_s=STEP_DURATION_S,
+    build=build_step,
+    judge=judge_step,
+    controllers=CONTROLLERS,
+    plot=plot_pta("pta_step"),
+    compare=compare_step,
+))

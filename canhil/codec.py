@@ -324,21 +324,10 @@ class MessageCodec:
         self, values: Mapping[str, float | str], counter: int = 0, *, clamp: bool = False,
         stats: EncodeStats | None = None,
     ) -> bytes:
-        """Encode physical values into a payload, filling Counter and CRC.
+        """The general path of :meth:`encode`: labels, clamping, errors.
 
-        The compiled fast path handles in-range numbers; anything else (labels,
-        out-of-range values, missing signals) takes the general path, which
-        clamps or raises.
-
-        Parameters
-        ----------
-        values
-            Physical value (or value-table label) of every application signal.
-        counter
-            Alive counter for this frame (taken modulo 16).
-        clamp
-            Clamp out-of-range values to the DBC range (and count them in
-            ``stats``) instead of raising :class:`EncodeError`.
+        The generated fast path handles in-range numbers and hands anything
+        else (labels, out-of-range values, missing signals) to this one.
         """
         little = 0
         big = 0

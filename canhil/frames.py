@@ -159,17 +159,19 @@ def _crc15_table() -> tuple[int, ...]:
 
 
 _CRC15_TABLE = _crc15_table()
+CRC15_TABLE: tuple[int, ...] = _CRC15_TABLE
+"""CAN CRC-15 of each byte value, MSB first (a byte-wise CRC step)."""
 
 
-def _stuff_table() -> tuple[tuple[int, int], ...]:
-    """For state s = run_bit * 8 + run_len and a byte b: (new state, stuff bits)."""
+def _stuff_table(width: int = 8) -> tuple[tuple[int, int], ...]:
+    """For state s = run_bit * 8 + run_len and a ``width``-bit chunk: (new state, stuff bits)."""
     out: list[tuple[int, int]] = []
     for state in range(16):
         run_bit, run = state >> 3, state & 7
-        for byte in range(256):
+        for chunk in range(1 << width):
             rb, rn, stuffed = run_bit, run, 0
-            for i in range(8):
-                bit = (byte >> (7 - i)) & 1
+            for i in range(width):
+                bit = (chunk >> (width - 1 - i)) & 1
                 if bit == rb:
                     rn += 1
                 else:
@@ -182,29 +184,11 @@ def _stuff_table() -> tuple[tuple[int, int], ...]:
 
 
 _STUFF_TABLE = _stuff_table()
+STUFF_TABLE: tuple[tuple[int, int], ...] = _STUFF_TABLE
+"""Stuffing state machine: index ``state * 256 + byte`` -> (next state, stuff bits)."""
 
 
-def _stuff7_table() -> tuple[tuple[int, int], ...]:
-    """Like the stuffing table, for a 7-bit chunk (the low bits of the CRC)."""
-    out: list[tuple[int, int]] = []
-    for state in range(16):
-        run_bit, run = state >> 3, state & 7
-        for chunk in range(128):
-            rb, rn, stuffed = run_bit, run, 0
-            for i in range(7):
-                bit = (chunk >> (6 - i)) & 1
-                if bit == rb:
-                    rn += 1
-                else:
-                    rb, rn = bit, 1
-                if rn == 5:
-                    stuffed += 1
-                    rb, rn = 1 - bit, 1
-            out.append(((rb << 3) | rn, stuffed))
-    return tuple(out)
-
-
-_STUFF7_TABLE = _stuff7_table()
+_STUFF7_TABLE = _stuff_table(7)
 _IDLE_STATE = 0b1000  # a recessive idle bus before SOF: run of zero length
 
 

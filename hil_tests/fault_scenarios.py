@@ -30,7 +30,7 @@ import numpy as np
 
 from canhil.faults import Corrupt, Drop, Silence, parse_faults
 from canhil.node import NS_PER_S, Node
-from canhil.scenario import RunConfig, RunResult, Scenario, Verdict, register
+from canhil.scenario import RunConfig, Scenario, Verdict, register
 from hil_tests import etc_scenarios as etc
 from hil_tests import pta_scenarios as pta
 from hil_tests.common import (
@@ -40,11 +40,10 @@ from hil_tests.common import (
     faulted_messages,
     first_after,
     fused_throttle,
-    last_before,
     log_of,
     route_params,
-    settled_from,
     setpoint_steps,
+    settled_from,
 )
 from hil_tests.logdata import LogData
 from hil_tests.tester import steps
@@ -52,31 +51,35 @@ from hil_tests.tester import steps
 TRUTH_PERIOD_S = 0.010
 """``Plant_TruthThrottle`` comes every 10 ms: a flag in it is seen up to one period late."""
 LIMP_HOME_BAND_DEG = 0.5
-CURRENT_DECAY_S = 0.002
-"""The motor current decays with L/R = 1 ms after the voltage drops to 0 (the model reference starts
-without current), and the 1 ms sensor frame samples the angle: 2 ms of slack on the ETC reference."""
+SENSOR_SLACK_S = 0.002
+"""Slack on a limit read from ``ETC_Sensor``: the 1 ms sampling plus the sensor noise at the band's edge."""
 QUIET_AFTER_S = 0.030
 """FALLBACK may still be reported this long after a fault window (status period + recovery frames)."""
 
 
 # -- plant references: the open-loop response to the safe command ------------------------
 
-def etc_return_s(params: object, angle_deg: float, band_deg: float = LIMP_HOME_BAND_DEG,
-                 horizon_s: float = 3.0) -> float:
-    """Time the throttle at rest at ``angle_deg`` takes to reach limp-home +- ``band_deg`` at 0 V.
+def etc_return_s(params: object, angle_deg: float, hold_voltage: float = 0.0,
+                 band_deg: float = LIMP_HOME_BAND_DEG, horizon_s: float = 3.0) -> float:
+    """Time the throttle held at ``angle_deg`` takes to reach limp-home +- ``band_deg`` once the voltage is 0.
 
     The plant's own model (:class:`~plant_emulator.ElectronicThrottle`) with
-    the run's parameters, stepped at 0.1 ms: the "plant's response" of the
-    safe-state limit.
+    the run's parameters: at rest at ``angle_deg``, ``hold_voltage`` (the last
+    command before the fault) for 20 ms so that the motor current is the
+    holding current, then 0 V, stepped at 0.1 ms: the "plant's response" of
+    the safe-state limit, current decay included.
     """
     from plant_emulator import ElectronicThrottle
 
     plant = ElectronicThrottle(replace(params, initial_angle_deg=angle_deg))  # type: ignore[type-var]
     limp = params.limp_home_angle_deg  # type: ignore[attr-defined]
-    plant.set_voltage(0.0)
     step_ns = 100_000
+    t0 = 20_000_000
+    plant.set_voltage(hold_voltage)
+    plant.advance_to(t0)
+    plant.set_voltage(0.0)
     for k in range(1, round(horizon_s * NS_PER_S / step_ns) + 1):
-        plant.advance_to(k * step_ns)
+        plant.advance_to(t0 + k * step_ns)
         if abs(plant.angle_deg - limp) <= band_deg:
             return k * step_ns / NS_PER_S
     return math.inf
@@ -132,6 +135,12 @@ def safe_state_times(log: LogData, t_last: float, t_resume: float) -> tuple[floa
         return math.inf, math.inf
     flag = truth["SafeState"]
     return (first_after(truth.t, t_last, flag > 0.5), first_after(truth.t, t_resume, flag < 0.5))
+
+
+def command_before(log: LogData, at: float, message: str = "ETC_Cmd", signal: str = "MotorVoltage") -> float:
+    cmd = log[message]
+    i = int(np.searchsorted(cmd.t, at, side="right")) - 1
+    return float(cmd[signal][max(i, 0)]) if cmd.t.size else 0.0
 
 
 def angle_before(log: LogData, at: float) -> float:
@@ -215,7 +224,7 @@ def silenced_ecu_verdicts(log: LogData, config: RunConfig, *, loop: str, spec: s
         Verdict("plant safe state flagged after the last command", safe_on - t_last, "<=",
                 TIMEOUT_CYCLES * cycle + TRUTH_PERIOD_S + 0.001, "s"),
         Verdict(f"{response_label} after the last command", at_safe - t_last, "<=",
-                TIMEOUT_CYCLES * cycle + response_s + (CURRENT_DECAY_S if loop == "etc" else 0.010), "s"),
+                TIMEOUT_CYCLES * cycle + response_s + (SENSOR_SLACK_S if loop == "etc" else PTA_CYCLE_S), "s"),
         Verdict("plant safe state cleared after the ECU resumes", safe_off - t_resume, "<=",
                 2 * cycle + TRUTH_PERIOD_S + 0.001, "s"),
         Verdict("recovery: settled at the setpoint after the ECU resumes", settled - t_resume, "<=",
@@ -236,7 +245,7 @@ def judge_cmd_timeout(log_path: Path, config: RunConfig) -> tuple[list[Verdict],
     window = _window(CMD_TIMEOUT_FAULTS, config, Silence)
     params = _plant_params("etc", config)
     t_last = silence_gap(log, "ETC_Cmd", cycle, window)[0]
-    response = etc_return_s(params, angle_before(log, t_last))
+    response = etc_return_s(params, angle_before(log, t_last), command_before(log, t_last))
     t_s, fused = fused_throttle(log)
     limp = params.limp_home_angle_deg  # type: ignore[attr-defined]
     return silenced_ecu_verdicts(
@@ -291,16 +300,18 @@ def judge_sensor_fault(log_path: Path, config: RunConfig) -> tuple[list[Verdict]
     in_burst = bad[(bad >= burst[0] - 0.002) & (bad < burst[1] + 0.002)]
     a0 = float(in_burst[0]) if in_burst.size else math.nan
     a1 = float(in_burst[-1]) + cycle if in_burst.size else math.nan
-    response = etc_return_s(params, angle_before(log, a0))
+    response = etc_return_s(params, angle_before(log, a0), command_before(log, a0))
     metrics["plant_response_ref_s"] = response
-    at_limp = first_after(t_s, a0, np.abs(fused - limp) <= LIMP_HOME_BAND_DEG)
+    # the sensor frames are what is corrupted: the truth (10 ms) shows the plate
+    truth = log["Plant_TruthThrottle"]
+    at_limp = first_after(truth.t, a0, np.abs(truth["PlateAngle"] - limp) <= LIMP_HOME_BAND_DEG)
     verdicts += [
         Verdict("burst: ECU safe command (0 V) after the first corrupted frame", zero_command_after(log, a0) - a0,
                 "<=", TIMEOUT_CYCLES * cycle, "s"),
         Verdict("burst: FALLBACK + FaultCrc in ECU_Status", status_after(log, a0, "FaultCrc") - a0, "<=",
                 TIMEOUT_CYCLES * cycle + TRUTH_PERIOD_S, "s"),
-        Verdict("burst: plate at limp-home (+-0.5 deg)", at_limp - a0, "<=",
-                TIMEOUT_CYCLES * cycle + response + CURRENT_DECAY_S, "s"),
+        Verdict("burst: plate at limp-home (+-0.5 deg, truth)", at_limp - a0, "<=",
+                TIMEOUT_CYCLES * cycle + response + TRUTH_PERIOD_S, "s"),
         Verdict("burst: recovery, settled at the setpoint",
                 settled_from(t_s, fused, setpoint_at(log, a1), etc.SETTLE_BAND_DEG, a1, sparse[0]) - a1,
                 "<=", recover_limit, "s"),

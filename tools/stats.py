@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from canhil.e2e import COUNTER_MODULO, CRC8_INIT, CRC8_TABLE, CRC8_XOR_OUT
-from canhil.frames import ERROR_FRAME_BITS, INTERMISSION_BITS, TAIL_BITS
+from canhil.frames import CRC15_TABLE, ERROR_FRAME_BITS, INTERMISSION_BITS, STUFF_TABLE, TAIL_BITS
 from tools.readers import FrameChunk
 from tools.vdecode import MessagePlan
 
@@ -51,44 +51,10 @@ DEFAULT_WINDOW_S = 1.0
 # --- exact frame lengths, vectorized ------------------------------------------
 
 
-def _crc15_table() -> np.ndarray:
-    table = np.zeros(256, np.uint16)
-    for byte in range(256):
-        crc = 0
-        for i in range(8):
-            bit = (byte >> (7 - i)) & 1
-            nxt = bit ^ ((crc >> 14) & 1)
-            crc = (crc << 1) & 0x7FFF
-            if nxt:
-                crc ^= 0x4599
-        table[byte] = crc
-    return table
+_CRC15 = np.array(CRC15_TABLE, np.uint16)
+_STUFF_NEXT = np.array([state for state, _ in STUFF_TABLE], np.uint8)
+_STUFF_COUNT = np.array([count for _, count in STUFF_TABLE], np.uint8)
 
-
-def _stuff_tables() -> tuple[np.ndarray, np.ndarray]:
-    """For state ``run_bit * 8 + run_len`` and a byte: next state, stuff bits inserted."""
-    nxt = np.zeros(16 * 256, np.uint8)
-    stuffed = np.zeros(16 * 256, np.uint8)
-    for state in range(16):
-        run_bit, run = state >> 3, state & 7
-        for byte in range(256):
-            rb, rn, s = run_bit, run, 0
-            for i in range(8):
-                bit = (byte >> (7 - i)) & 1
-                if bit == rb:
-                    rn += 1
-                else:
-                    rb, rn = bit, 1
-                if rn == 5:
-                    s += 1
-                    rb, rn = 1 - bit, 1
-            nxt[state * 256 + byte] = (rb << 3) | rn
-            stuffed[state * 256 + byte] = s
-    return nxt, stuffed
-
-
-_CRC15 = _crc15_table()
-_STUFF_NEXT, _STUFF_COUNT = _stuff_tables()
 
 
 def _crc_bits(crc: np.ndarray, bits: np.ndarray) -> np.ndarray:

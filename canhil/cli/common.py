@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 import can
 
 from canhil.buses import open_bus
 from canhil.errors import UserError
+from canhil.node import Node
+from canhil.realtime import RealtimeRuntime
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -66,3 +69,29 @@ def parse_params(items: list[str]) -> dict[str, float]:
         except ValueError:
             raise UserError(f"--param {item!r}: {value!r} is not a number") from None
     return out
+
+
+def add_node_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of a command that runs one node in real time: bus, scheduling, duration, log."""
+    add_bus_arguments(parser)
+    add_realtime_arguments(parser)
+    parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                        help="run this long (default: until Ctrl-C)")
+    parser.add_argument("--log", metavar="FILE",
+                        help="log every frame (format by suffix: .asc, .blf, .log, ...)")
+
+
+def run_node_realtime(node: Node, args: argparse.Namespace, banner: str, detail: str = "") -> RealtimeRuntime:
+    """Run ``node`` on the bus the options name until ``--duration`` or Ctrl-C; the log is closed."""
+    if args.duration is not None and args.duration <= 0:
+        raise UserError(f"--duration must be positive, got {args.duration}")
+    bus = bus_from_args(args)
+    runtime = RealtimeRuntime([node], bus, log=args.log, spin_us=args.spin_us, priority=args.rt_priority)
+    print(f"{banner} on {bus.channel_info}{detail}{'' if args.duration else ' (Ctrl-C to stop)'}", file=sys.stderr)
+    try:
+        runtime.run(args.duration)
+    finally:
+        runtime.close()
+    for warning in runtime.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    return runtime

@@ -17,10 +17,9 @@ import sys
 from dataclasses import fields
 from typing import Any
 
-from canhil.cli.common import add_bus_arguments, bus_from_args, parse_params
+from canhil.cli.common import add_node_run_arguments, parse_params, run_node_realtime
 from canhil.codec import default_network
 from canhil.errors import UserError
-from canhil.realtime import RealtimeRuntime
 from ecu.etc_controller import EtcPidGains, EtcSmcGains
 from ecu.node import LOOP_CONTROLLERS, EcuNode, make_ecu_node
 from ecu.nominal import EtcNominal, PtaNominal, TractionNominal
@@ -65,17 +64,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.list_params:
         print(parameter_table(args.loop))
         return 0
-    if args.duration is not None and args.duration <= 0:
-        raise UserError(f"--duration must be positive, got {args.duration}")
     node = build_node(args)
-    bus = bus_from_args(args)
-    runtime = RealtimeRuntime([node], bus, log=args.log)
-    print(f"ecu {args.loop} ({args.controller}, {node.period_s * 1e3:g} ms) on "
-          f"{bus.channel_info}{'' if args.duration else ' (Ctrl-C to stop)'}", file=sys.stderr)
-    try:
-        runtime.run(args.duration)
-    finally:
-        runtime.close()
+    runtime = run_node_realtime(node, args, f"ecu {args.loop} ({args.controller}, {node.period_s * 1e3:g} ms)")
     late = max((s.p99_us for s in runtime.lateness()), default=0.0)
     overruns = sum(s.overruns for s in runtime.lateness())
     print(f"ecu {args.loop}: {runtime.tx_frames} frames sent, {runtime.rx_frames} received, "
@@ -103,11 +93,7 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     parser.add_argument("--controller", choices=ALL_CONTROLLERS, default="smc",
                         help="smc (default), pid (etc, pta), dofsac and optimal-dofsac "
                              "(traction), none (safe command, closed loop off)")
-    add_bus_arguments(parser)
-    parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
-                        help="run this long (default: until Ctrl-C)")
-    parser.add_argument("--log", metavar="FILE",
-                        help="log every frame (format by suffix: .asc, .blf, .log, ...)")
+    add_node_run_arguments(parser)
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="override a nominal-model parameter or a gain (repeatable; "
                              "see --list-params)")

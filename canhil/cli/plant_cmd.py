@@ -14,10 +14,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from canhil.cli.common import add_bus_arguments, bus_from_args, parse_params
+from canhil.cli.common import add_node_run_arguments, parse_params, run_node_realtime
 from canhil.codec import default_network
 from canhil.errors import UserError
-from canhil.realtime import RealtimeRuntime
 from plant_emulator._common import parameter_table, with_overrides
 from plant_emulator.node import PLANTS, PlantNode, TractionPlantNode
 from plant_emulator.traction import SurfaceSchedule
@@ -43,18 +42,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.list_params:
         print(parameter_table(PLANTS[args.plant][1]()))
         return 0
-    if args.duration is not None and args.duration <= 0:
-        raise UserError(f"--duration must be positive, got {args.duration}")
     node = build_node(args)
-    bus = bus_from_args(args)
-    runtime = RealtimeRuntime([node], bus, log=args.log)
-    print(f"plant {args.plant} on {bus.channel_info}: sending "
-          f"{', '.join(sorted({t.name.split(':', 1)[1] for t in node.tasks}))}"
-          f"{'' if args.duration else ' (Ctrl-C to stop)'}", file=sys.stderr)
-    try:
-        runtime.run(args.duration)
-    finally:
-        runtime.close()
+    sends = ", ".join(sorted({t.name.split(":", 1)[1] for t in node.tasks}))
+    runtime = run_node_realtime(node, args, f"plant {args.plant}", f": sending {sends}")
     late = max((s.p99_us for s in runtime.lateness()), default=0.0)
     print(f"plant {args.plant}: {runtime.tx_frames} frames sent, {runtime.rx_frames} received, "
           f"{runtime.tx_errors} send errors, {runtime.wall_s:.2f} s, task lateness p99 "
@@ -76,11 +66,7 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     parser.add_argument("plant", choices=sorted(PLANTS),
                         help="etc: electronic throttle; pta: pneumatic throttle actuator; "
                              "traction: vehicle, engine and tires")
-    add_bus_arguments(parser)
-    parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
-                        help="run this long (default: until Ctrl-C)")
-    parser.add_argument("--log", metavar="FILE",
-                        help="log every frame (format by suffix: .asc, .blf, .log, ...)")
+    add_node_run_arguments(parser)
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="override a plant parameter (repeatable; see --list-params)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")

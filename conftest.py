@@ -1,11 +1,19 @@
-"""Project-wide pytest hooks."""
+"""Project-wide pytest fixtures and hooks."""
 
 from __future__ import annotations
 
 import pytest
 
+from canhil.codec import Network
+
 REALTIME_RERUNS = 2
 """Wall-clock tests on a shared machine may meet a burst of load: they get this many reruns."""
+
+
+@pytest.fixture(scope="session")
+def network() -> Network:
+    """The project DBC."""
+    return Network()
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -34,11 +34,13 @@ SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 
 start=$(date +%s)
+log "host load average at start $(cut -d' ' -f1-3 /proc/loadavg), $(nproc) CPUs"
 INNER_SCRIPT=""
 finish() {
     local rc=$?
     if [ -n "$INNER_SCRIPT" ]; then rm -f "$INNER_SCRIPT"; fi
-    log "socketcan tier ($1) took $(( $(date +%s) - start )) s, exit status $rc"
+    log "socketcan tier ($1) took $(( $(date +%s) - start )) s, exit status $rc" \
+        "(host load average $(cut -d' ' -f1-3 /proc/loadavg))"
     exit "$rc"
 }
 

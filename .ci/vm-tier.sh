@@ -13,6 +13,10 @@
 #   TIER_TIMEOUT    time limit of the whole tier in seconds (default 1200)
 #   VM_MEMORY       guest memory (default 1G); VM_CPUS guest CPUs (default 2)
 #   VIRTME_NG_SPEC  pip requirement for virtme-ng (default virtme-ng==1.42)
+#   VM_BLOCK_MODULES  top-level modules made unimportable inside the VM (default asammdf;
+#                   empty: none). python-can's can.io.mf4 imports asammdf (and with it
+#                   pandas and pyarrow) on every `import can`: ~30 s under emulation, and
+#                   the socketcan tier reads no MF4.
 set -euo pipefail
 
 # The test tier itself: change it here. Run from the checkout with the venv's bin first on PATH.
@@ -24,6 +28,7 @@ TIER_TIMEOUT="${TIER_TIMEOUT:-1200}"
 VM_MEMORY="${VM_MEMORY:-1G}"
 VM_CPUS="${VM_CPUS:-2}"
 VIRTME_NG_SPEC="${VIRTME_NG_SPEC:-virtme-ng==1.42}"
+VM_BLOCK_MODULES="${VM_BLOCK_MODULES-asammdf}"
 DEB_PACKAGES=(qemu-system-x86 linux-image-amd64 can-utils busybox-static)
 
 # Tell the tests that skipping for want of vcan0 is a failure here, not a pass.
@@ -36,9 +41,11 @@ if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 start=$(date +%s)
 log "host load average at start $(cut -d' ' -f1-3 /proc/loadavg), $(nproc) CPUs"
 INNER_SCRIPT=""
+SITE_DIR=""
 finish() {
     local rc=$?
     if [ -n "$INNER_SCRIPT" ]; then rm -f "$INNER_SCRIPT"; fi
+    if [ -n "$SITE_DIR" ]; then rm -rf "$SITE_DIR"; fi
     log "socketcan tier ($1) took $(( $(date +%s) - start )) s, exit status $rc" \
         "(host load average $(cut -d' ' -f1-3 /proc/loadavg))"
     exit "$rc"
@@ -94,6 +101,20 @@ esac
 RODIRS=()
 for dir in "${FAST_DIRS[@]}"; do RODIRS+=(--rodir "$dir=$dir"); done
 
+# A sitecustomize.py on the guest's PYTHONPATH that makes VM_BLOCK_MODULES unimportable
+# (a None entry in sys.modules: `import asammdf` raises ImportError, and python-can
+# quietly goes without MF4 support). It lives in a temp dir on the host's /tmp, which
+# the guest sees through its /tmp overlay; every Python the tier starts, subprocesses
+# included, inherits PYTHONPATH.
+SITE_DIR="$(mktemp -d "${TMPDIR:-/tmp}/vm-tier-site.XXXXXX")"
+chmod 755 "$SITE_DIR"
+cat > "$SITE_DIR/sitecustomize.py" <<EOF_SITE
+# Written by .ci/vm-tier.sh for the VM's socketcan tier: these modules cannot be imported here.
+import sys
+
+sys.modules.update(dict.fromkeys("$VM_BLOCK_MODULES".split()))
+EOF_SITE
+
 # The guest's script goes in a file: vng passes --exec on the kernel command line
 # (base64), and a script longer than about 1.5 kB silently hangs the guest's boot.
 # Inside the guest only PATH, HOME, PWD and TERM come from virtme: set the rest here.
@@ -110,6 +131,7 @@ for dir in ${FAST_DIRS[*]}; do
 done
 export PATH='$VENV/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin'
 export VIRTUAL_ENV='$VENV' CANHIL_REQUIRE_SOCKETCAN=1 PYTHONUNBUFFERED=1 LANG=C.UTF-8
+export PYTHONPATH='$SITE_DIR'
 export HOME=/tmp/home MPLBACKEND=Agg
 mkdir -p "\$HOME"
 cd '$CHECKOUT'

@@ -7,21 +7,31 @@ import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from pathlib import Path
 
-from canhil.scenario import RunResult
+from canhil.scenario import RunResult, Verdict
 
 
-def _key_numbers(result: RunResult, limit: int = 3) -> str:
-    return "; ".join(f"{v.name}={v.measured:.4g}{(' ' + v.unit) if v.unit else ''}"
-                     for v in result.verdicts[:limit])
+def _value(v: Verdict) -> str:
+    return f"{v.measured:.3g}{(' ' + v.unit) if v.unit else ''}"
+
+
+def _key_numbers(result: RunResult, limit: int = 2) -> str:
+    return "; ".join(f"{v.name} {_value(v)}" for v in result.verdicts[:limit])
+
+
+def _baseline_numbers(main: RunResult, baseline: RunResult, limit: int = 2) -> str:
+    """The baseline's values of the main result's key verdicts (by name), numbers only."""
+    by_name = {v.name: v for v in baseline.verdicts}
+    values = [_value(by_name[v.name]) if v.name in by_name else "-" for v in main.verdicts[:limit]]
+    return f"{baseline.controller}: {'; '.join(values)}"
 
 
 def verdict_table(groups: Sequence[Sequence[RunResult]]) -> str:
-    """A plain-text table: one row per scenario, its verdict, key numbers, baselines."""
-    rows = [("scenario", "verdict", "controller", "key numbers", "baseline")]
+    """A plain-text table: one row per scenario, its verdict, key numbers, the baselines' same numbers."""
+    rows = [("scenario", "verdict", "controller", "key numbers", "baselines (same numbers)")]
     for results in groups:
         main, baselines = results[0], results[1:]
         verdict = "PASS" if main.passed else "FAIL"
-        base = " | ".join(f"{b.controller}: {_key_numbers(b, 2)}" for b in baselines) or "-"
+        base = " | ".join(_baseline_numbers(main, b) for b in baselines) or "-"
         rows.append((main.scenario, verdict, main.controller, _key_numbers(main), base))
     widths = [max(len(r[i]) for r in rows) for i in range(4)]
     lines = []
@@ -29,7 +39,7 @@ def verdict_table(groups: Sequence[Sequence[RunResult]]) -> str:
         cells = [row[i].ljust(widths[i]) for i in range(4)] + [row[4]]
         lines.append("  ".join(cells).rstrip())
         if k == 0:
-            lines.append("  ".join("-" * w for w in widths) + "  --------")
+            lines.append("  ".join("-" * w for w in widths) + "  " + "-" * len(row[4]))
     return "\n".join(lines)
 
 
@@ -123,9 +133,9 @@ def write_index(groups: Sequence[Sequence[RunResult]], out_dir: Path, descriptio
             parts.append("<details><summary>metrics</summary><table><tr><th>metric</th>"
                          + "".join(f"<th>{esc(r.controller)}</th>" for r in g) + "</tr>")
             for key in metric_names:
-                cells = "".join(f"<td>{r.metrics[key]:.4g}</td>" if key in r.metrics else "<td>-</td>"
-                                for r in g)
-                parts.append(f"<tr><td>{esc(key)}</td>{cells}</tr>")
+                row = "".join(f"<td>{r.metrics[key]:.4g}</td>" if key in r.metrics else "<td>-</td>"
+                              for r in g)
+                parts.append(f"<tr><td>{esc(key)}</td>{row}</tr>")
             parts.append("</table></details>")
         for r in g:
             log = os.path.relpath(r.log_path, out_dir)

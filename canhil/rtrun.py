@@ -1,9 +1,10 @@
 """Real-time scenario runs: plant, ECU and tester as three OS processes on one bus.
 
-``canhil run --realtime`` starts ``python -m canhil.rtrun`` once per role. The
-processes agree on a start time, build the scenario's nodes, keep the ones of
+``canhil run --realtime`` starts ``python -m canhil.rtrun`` once per role. Each
+process builds the scenario's nodes, keeps the ones of
 their role (DBC node ``PLANT``, ``ECU``; everything else runs with
-``TESTER``) and run them on the configured python-can bus. The tester process
+``TESTER``), opens the configured python-can bus and says ``READY``; once all
+three are ready they get a common time zero and run. The tester process
 writes the log; each process reports its task lateness and CPU time. The run
 is then judged from the log exactly as a virtual-time run is.
 """
@@ -12,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import select
 import subprocess
 import sys
 import time
@@ -21,11 +24,46 @@ from typing import Any
 
 from canhil.buses import resolve
 from canhil.errors import CanhilError, UserError
-from canhil.scenario import RunConfig, RunResult, Scenario
+from canhil.scenario import RunConfig, RunResult, Scenario, Verdict
 
 ROLES = ("PLANT", "ECU", "TESTER")
-START_DELAY_S = 3.0
-"""Time the processes get to start Python and open the bus before time zero."""
+READY = "READY"
+READY_TIMEOUT_S = 120.0
+"""How long the processes may take to start Python, build their nodes and open the bus."""
+START_DELAY_S = 0.5
+"""Time zero, from the moment the last process said it was ready: the time to read it and sleep."""
+LATE_START_LIMIT_S = 0.001
+"""A process that reaches time zero later than this runs on a shifted clock: its frames are not
+where the scenario puts them, and the run says so (a verdict)."""
+
+
+def private_port() -> int:
+    """A UDP port for one run's three processes (from this process's id; python-can's default is 43113)."""
+    return 44000 + os.getpid() % 20000
+
+
+def _start_together(procs: list[tuple[str, subprocess.Popen[str]]]) -> None:
+    """Wait until every process has built its nodes and opened the bus (it prints ``READY``), then
+    hand all of them the same time zero, :data:`START_DELAY_S` ahead."""
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    for role, proc in procs:
+        assert proc.stdout is not None
+        while True:
+            ready, _, _ = select.select([proc.stdout], [], [], max(deadline - time.monotonic(), 0.0))
+            line = proc.stdout.readline() if ready else ""
+            if line.strip() == READY:
+                break
+            if not ready or line == "":
+                for _, other in procs:
+                    other.kill()
+                err = proc.communicate()[1] if proc.poll() is not None else ""
+                raise CanhilError(f"real-time run: the {role} process did not get ready"
+                                  + (f": {err.strip()[-2000:]}" if err else f" within {READY_TIMEOUT_S:g} s"))
+    start_at = time.time() + START_DELAY_S
+    for _, proc in procs:
+        assert proc.stdin is not None
+        proc.stdin.write(f"{start_at!r}\n")
+        proc.stdin.flush()  # communicate() closes it
 
 
 def _role_of(node_name: str) -> str:
@@ -35,17 +73,25 @@ def _role_of(node_name: str) -> str:
 def run_realtime(
     scenario: Scenario, config: RunConfig, out_dir: Path, *, interface: str | None, channel: str | None,
     bitrate: int | None = None, faults: str = "", params: Sequence[str] = (), priority: int | None = None,
+    bus_options: Sequence[str] = (),
 ) -> tuple[RunResult, dict[str, Any]]:
-    """Run ``scenario`` in real time; returns the judged result and the timing report."""
+    """Run ``scenario`` in real time; returns the judged result and the timing report.
+
+    ``bus_options`` are ``KEY=VALUE`` keyword arguments for ``can.Bus`` in every
+    process. On ``udp_multicast`` without a ``port=`` option the run gets a port
+    of its own (:func:`private_port`): Linux delivers a multicast datagram to
+    every socket bound to its port, whatever group it joined, so two runs on one
+    host would otherwise see each other's frames.
+    """
     interface, channel = resolve(interface, channel)
+    if interface == "udp_multicast" and not any(o.partition("=")[0].strip() == "port" for o in bus_options):
+        bus_options = [*bus_options, f"port={private_port()}"]
     out_dir.mkdir(parents=True, exist_ok=True)
     log_path = out_dir / "log.blf"
-    start_at = time.time() + START_DELAY_S
     procs = []
     for role in ROLES:
         cmd = [sys.executable, "-m", "canhil.rtrun", "--scenario", scenario.name, "--role", role,
-               "--start-at", repr(start_at), "--seed", str(config.seed),
-               "--controller", config.controller or scenario.controllers[0],
+               "--seed", str(config.seed), "--controller", config.controller or scenario.controllers[0],
                "--interface", interface, "--report", str(out_dir / f"realtime-{role.lower()}.json")]
         if channel is not None:
             cmd += ["--channel", str(channel)]
@@ -55,11 +101,15 @@ def run_realtime(
             cmd += ["--faults", faults]
         for p in params:
             cmd += ["--param", p]
+        for option in bus_options:
+            cmd += ["--bus-option", option]
         if priority is not None:
             cmd += ["--rt-priority", str(priority)]
         if role == "TESTER":
             cmd += ["--log", str(log_path)]
-        procs.append((role, subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)))
+        procs.append((role, subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                             stderr=subprocess.PIPE, text=True)))
+    _start_together(procs)
     errors = []
     for role, proc in procs:
         try:
@@ -78,6 +128,8 @@ def run_realtime(
         timing[role] = json.loads((out_dir / f"realtime-{role.lower()}.json").read_text())
     config.realtime = True
     verdicts, metrics = scenario.judge(log_path, config)
+    late = max(float(rep.get("late_start_s", 0.0)) for rep in timing.values())
+    verdicts.append(Verdict("real-time processes' late start (worst)", late, "<=", LATE_START_LIMIT_S, "s"))
     for role, rep in timing.items():
         for task in rep["lateness"]:
             metrics[f"lateness_p99_us[{task['task']}]"] = task["p99_us"]
@@ -98,7 +150,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m canhil.rtrun")
     parser.add_argument("--scenario", required=True)
     parser.add_argument("--role", choices=ROLES, required=True)
-    parser.add_argument("--start-at", type=float, required=True)
+    parser.add_argument("--start-at", type=float, default=None,
+                        help="time zero (POSIX); default: print READY once set up, then read it from stdin")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--controller", default=None)
     parser.add_argument("--param", action="append", default=[])
@@ -119,11 +172,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.start_at is None:
+        print(READY, flush=True)
+        line = sys.stdin.readline()
+        try:
+            args.start_at = float(line)
+        except ValueError:
+            runtime.close()
+            print(f"error: expected a start time on stdin, got {line!r}", file=sys.stderr)
+            return 2
+    late_start = max(0.0, time.time() - args.start_at)
     try:
         runtime.run(scenario.duration_s, start_at=args.start_at)
     finally:
         runtime.close()
-    report = {"role": args.role, "cpu_s": runtime.cpu_s, "wall_s": runtime.wall_s,
+    report = {"role": args.role, "late_start_s": late_start, "cpu_s": runtime.cpu_s, "wall_s": runtime.wall_s,
               "tx_frames": runtime.tx_frames, "rx_frames": runtime.rx_frames, "tx_errors": runtime.tx_errors,
               "lateness": [s.as_dict() for s in runtime.lateness()], "warnings": runtime.warnings}
     args.report.write_text(json.dumps(report, indent=1))

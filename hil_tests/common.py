@@ -24,13 +24,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 
 from canhil.errors import UserError
-from canhil.faults import Drop, FaultPlan, Silence, parse_faults
+from canhil.faults import Corrupt, Delay, Drop, ErrorFrames, FaultPlan, Silence, parse_faults
 from canhil.scenario import RunConfig, RunResult, Verdict
 from hil_tests.logdata import LogData
 
@@ -158,12 +158,6 @@ def fused_throttle(log: LogData) -> tuple[np.ndarray, np.ndarray]:
     return s.t, fused
 
 
-def last_before(t: np.ndarray, at: float) -> float:
-    """The last time in ``t`` before ``at`` (NaN if none)."""
-    i = int(np.searchsorted(t, at, side="left")) - 1
-    return float(t[i]) if i >= 0 else math.nan
-
-
 def first_after(t: np.ndarray, at: float, condition: np.ndarray | None = None) -> float:
     """The first time in ``t`` at or after ``at`` (where ``condition`` holds); inf if none."""
     sel = t >= at
@@ -201,24 +195,12 @@ def faulted_messages(plan: FaultPlan, config: RunConfig) -> set[str]:
     for f in plan.faults:
         if isinstance(f, Silence):
             out |= {m.name for m in net.sent_by(f.node)}
-        elif hasattr(f, "ids"):
-            ids = f.ids  # type: ignore[union-attr]
+        elif isinstance(f, Drop | Delay | Corrupt | ErrorFrames):
+            ids = f.ids
             out |= {m.name for m in net.messages.values() if ids is None or m.frame_id in ids}
         else:  # babble, bus-off: everything may be late or lost
             out |= set(net.messages)
     return out
-
-
-def silence_windows(plan: FaultPlan, node: str) -> list[tuple[float, float]]:
-    return [(s.window.start_ns * 1e-9, (s.window.end_ns or 1 << 62) * 1e-9)
-            for s in plan.of(Silence) if s.node == node]
-
-
-def drop_windows(plan: FaultPlan, config: RunConfig, message: str) -> list[tuple[float, float]]:
-    """Windows in which every frame of ``message`` is dropped (p = 1)."""
-    fid = config.net()[message].frame_id
-    return [(d.window.start_ns * 1e-9, (d.window.end_ns or 1 << 62) * 1e-9) for d in plan.of(Drop)
-            if d.probability >= 1.0 and (d.ids is None or fid in d.ids)]
 
 
 # -- verdicts every loop has -----------------------------------------------------------
@@ -345,18 +327,17 @@ def better_than(main: RunResult, baselines: Sequence[RunResult], names: Sequence
 
 
 def no_worse_than(main: RunResult, baselines: Sequence[RunResult], name: str, *, against: str,
-                  higher_is_better: bool = True, tolerance: float = 0.0, unit: str = "") -> Verdict:
-    """``main``'s ``name`` is at least as good as the ``against`` baseline's, within ``tolerance``."""
+                  higher_is_better: bool = True, tolerance: float = 0.0, unit: str = "",
+                  label: str | None = None) -> Verdict:
+    """``main``'s ``name`` minus the ``against`` baseline's: at least ``-tolerance`` (higher is better)
+    or at most ``tolerance``. A negative tolerance asks for a strict improvement."""
     base = next((b for b in baselines if b.controller == against), None)
     other = metric_of(base, name) if base is not None else math.nan
     mine = metric_of(main, name)
+    title = f"{label or name} minus {against}'s"
     if higher_is_better:
-        return Verdict(f"{name} minus {against}'s", mine - other, ">=", -tolerance, unit)
-    return Verdict(f"{name} minus {against}'s", mine - other, "<=", tolerance, unit)
-
-
-def with_limit(v: Verdict, limit: float) -> Verdict:
-    return replace(v, limit=limit)
+        return Verdict(title, mine - other, ">=", -tolerance, unit)
+    return Verdict(title, mine - other, "<=", tolerance, unit)
 
 
 _LOG_CACHE: dict[tuple[str, int, int], LogData] = {}

@@ -37,6 +37,7 @@ from hil_tests.common import (
     TIMEOUT_CYCLES,
     bus_verdicts,
     ecu_fallback_intervals,
+    fault_plan,
     faulted_messages,
     first_after,
     fused_throttle,
@@ -47,6 +48,7 @@ from hil_tests.common import (
 )
 from hil_tests.logdata import LogData
 from hil_tests.tester import steps
+from plant_emulator import VENT, ElectronicThrottle, EtcParams, PneumaticActuator, PtaParams, with_overrides
 
 TRUTH_PERIOD_S = 0.010
 """``Plant_TruthThrottle`` comes every 10 ms: a flag in it is seen up to one period late."""
@@ -59,7 +61,7 @@ QUIET_AFTER_S = 0.030
 
 # -- plant references: the open-loop response to the safe command ------------------------
 
-def etc_return_s(params: object, angle_deg: float, hold_voltage: float = 0.0,
+def etc_return_s(params: EtcParams, angle_deg: float, hold_voltage: float = 0.0,
                  band_deg: float = LIMP_HOME_BAND_DEG, horizon_s: float = 3.0) -> float:
     """Time the throttle held at ``angle_deg`` takes to reach limp-home +- ``band_deg`` once the voltage is 0.
 
@@ -69,10 +71,8 @@ def etc_return_s(params: object, angle_deg: float, hold_voltage: float = 0.0,
     holding current, then 0 V, stepped at 0.1 ms: the "plant's response" of
     the safe-state limit, current decay included.
     """
-    from plant_emulator import ElectronicThrottle
-
-    plant = ElectronicThrottle(replace(params, initial_angle_deg=angle_deg))  # type: ignore[type-var]
-    limp = params.limp_home_angle_deg  # type: ignore[attr-defined]
+    plant = ElectronicThrottle(replace(params, initial_angle_deg=angle_deg))
+    limp = params.limp_home_angle_deg
     step_ns = 100_000
     t0 = 20_000_000
     plant.set_voltage(hold_voltage)
@@ -85,14 +85,12 @@ def etc_return_s(params: object, angle_deg: float, hold_voltage: float = 0.0,
     return math.inf
 
 
-def pta_vent_s(params: object, angle_deg: float, closed_within_deg: float = 1.0,
+def pta_vent_s(params: PtaParams, angle_deg: float, closed_within_deg: float = 1.0,
                horizon_s: float = 3.0) -> float:
     """Time the pneumatic throttle at rest at ``angle_deg`` takes to close (within ``closed_within_deg``
     of the lower stop) under VENT, from the plant's own model."""
-    from plant_emulator import VENT, PneumaticActuator
-
-    plant = PneumaticActuator(replace(params, initial_angle_deg=angle_deg))  # type: ignore[type-var]
-    stop = params.lower_stop_deg  # type: ignore[attr-defined]
+    plant = PneumaticActuator(replace(params, initial_angle_deg=angle_deg))
+    stop = params.lower_stop_deg
     plant.set_valve(VENT)
     step_ns = 1_000_000
     for k in range(1, round(horizon_s * NS_PER_S / step_ns) + 1):
@@ -103,6 +101,12 @@ def pta_vent_s(params: object, angle_deg: float, closed_within_deg: float = 1.0,
 
 
 # -- log helpers -----------------------------------------------------------------
+
+def gap_cycles(config: RunConfig) -> float:
+    """A gap longer than this many cycles is a lost frame: 1.5 in virtual time; in real time, where the
+    operating system delays frames by a cycle now and then, only a timeout (3 cycles) counts."""
+    return float(TIMEOUT_CYCLES) if config.realtime else 1.5
+
 
 def gaps(t: np.ndarray, longer_than: float) -> list[tuple[float, float]]:
     """``(last frame before, first frame after)`` of every gap longer than ``longer_than``."""
@@ -180,11 +184,16 @@ def fallback_outside(log: LogData, windows: Sequence[tuple[float, float]]) -> in
     return int(np.count_nonzero(fb & ~inside))
 
 
-def _plant_params(loop: str, config: RunConfig) -> object:
-    from plant_emulator import EtcParams, PtaParams, with_overrides
+def _etc_params(config: RunConfig) -> EtcParams:
+    p = route_params("etc", config.params, scenario_names=(etc.FRICTION_SCALE,))
+    params = with_overrides(EtcParams(), p.plant)
+    k = p.scenario.get(etc.FRICTION_SCALE, 1.0)
+    return with_overrides(params, {"coulomb_friction_nm": k * params.coulomb_friction_nm,
+                                   "static_friction_nm": k * params.static_friction_nm})
 
-    p = route_params(loop, config.params)
-    return with_overrides(EtcParams() if loop == "etc" else PtaParams(), p.plant)
+
+def _pta_params(config: RunConfig) -> PtaParams:
+    return with_overrides(PtaParams(), route_params("pta", config.params).plant)
 
 
 def _window(spec: str, config: RunConfig, kind: type, index: int = 0) -> tuple[float, float]:
@@ -218,21 +227,22 @@ def silenced_ecu_verdicts(log: LogData, config: RunConfig, *, loop: str, spec: s
     settled = settled_from(t_sensor, position, target, settle_band, t_resume, log.duration)
     gap = t_resume - t_last
     silence = window[1] - window[0]
-    other_gaps = [g for g in gaps(log[command].t, 1.5 * cycle) if not (g[0] < window[1] and g[1] > window[0])]
+    other_gaps = [g for g in gaps(log[command].t, gap_cycles(config) * cycle)
+                  if not (g[0] < window[1] and g[1] > window[0])]
     rt = config.realtime
     verdicts = [
-        Verdict("plant safe state flagged after the last command", safe_on - t_last, "<=",
+        Verdict("plant SafeState after the last command", safe_on - t_last, "<=",
                 TIMEOUT_CYCLES * cycle + TRUTH_PERIOD_S + 0.001, "s"),
-        Verdict(f"{response_label} after the last command", at_safe - t_last, "<=",
+        Verdict(f"{response_label}", at_safe - t_last, "<=",
                 TIMEOUT_CYCLES * cycle + response_s + (SENSOR_SLACK_S if loop == "etc" else PTA_CYCLE_S), "s"),
-        Verdict("plant safe state cleared after the ECU resumes", safe_off - t_resume, "<=",
+        Verdict("plant SafeState cleared after resuming", safe_off - t_resume, "<=",
                 2 * cycle + TRUTH_PERIOD_S + 0.001, "s"),
-        Verdict("recovery: settled at the setpoint after the ECU resumes", settled - t_resume, "<=",
+        Verdict("recovery: settled at the setpoint", settled - t_resume, "<=",
                 TIMEOUT_CYCLES * cycle + settle_limit + (0.03 if rt else 0.0), "s"),
         Verdict(f"{command} gap minus the silence window", abs(gap - silence), "<=", 2 * cycle, "s"),
-        Verdict(f"{command} gaps outside the silence", len(other_gaps), "<=", 0 if not rt else 1e9),
+        Verdict(f"{command} gaps > {gap_cycles(config):g} cycles outside the silence", len(other_gaps), "<=", 0),
     ]
-    plan = parse_faults(spec, config.net()).extend(config.faults)
+    plan = fault_plan(spec, config)
     bus, bus_m = bus_verdicts(log, config, loop_messages, faulted=faulted_messages(plan, config))
     metrics = {"last_command_s": t_last, "resume_s": t_resume, "plant_response_ref_s": response_s,
                "safe_state_on_s": safe_on, "safe_state_off_s": safe_off, "settled_s": settled}
@@ -243,14 +253,14 @@ def judge_cmd_timeout(log_path: Path, config: RunConfig) -> tuple[list[Verdict],
     log = log_of(log_path, config)
     cycle = etc.etc_period_s(config)
     window = _window(CMD_TIMEOUT_FAULTS, config, Silence)
-    params = _plant_params("etc", config)
+    params = _etc_params(config)
     t_last = silence_gap(log, "ETC_Cmd", cycle, window)[0]
     response = etc_return_s(params, angle_before(log, t_last), command_before(log, t_last))
     t_s, fused = fused_throttle(log)
-    limp = params.limp_home_angle_deg  # type: ignore[attr-defined]
+    limp = params.limp_home_angle_deg
     return silenced_ecu_verdicts(
         log, config, loop="etc", spec=CMD_TIMEOUT_FAULTS, cycle=cycle, command="ETC_Cmd",
-        response_s=response, response_label="plate at limp-home (+-0.5 deg)", settle_band=etc.SETTLE_BAND_DEG,
+        response_s=response, response_label="plate at limp-home +-0.5 deg", settle_band=etc.SETTLE_BAND_DEG,
         settle_limit=etc.SETTLE_LIMIT_S, reached=np.abs(fused - limp) <= LIMP_HOME_BAND_DEG, reached_t=t_s,
         loop_messages=etc.LOOP_MESSAGES)
 
@@ -283,8 +293,8 @@ def build_sensor_fault(config: RunConfig) -> list[Node]:
 def judge_sensor_fault(log_path: Path, config: RunConfig) -> tuple[list[Verdict], dict[str, float]]:
     log = log_of(log_path, config)
     cycle = etc.etc_period_s(config)
-    params = _plant_params("etc", config)
-    limp = params.limp_home_angle_deg  # type: ignore[attr-defined]
+    params = _etc_params(config)
+    limp = params.limp_home_angle_deg
     burst = _window(SENSOR_FAULTS, config, Corrupt, 0)
     sparse = _window(SENSOR_FAULTS, config, Corrupt, 1)
     drop = _window(SENSOR_FAULTS, config, Drop, 0)
@@ -306,11 +316,11 @@ def judge_sensor_fault(log_path: Path, config: RunConfig) -> tuple[list[Verdict]
     truth = log["Plant_TruthThrottle"]
     at_limp = first_after(truth.t, a0, np.abs(truth["PlateAngle"] - limp) <= LIMP_HOME_BAND_DEG)
     verdicts += [
-        Verdict("burst: ECU safe command (0 V) after the first corrupted frame", zero_command_after(log, a0) - a0,
+        Verdict("burst: ECU 0 V after the first bad frame", zero_command_after(log, a0) - a0,
                 "<=", TIMEOUT_CYCLES * cycle, "s"),
-        Verdict("burst: FALLBACK + FaultCrc in ECU_Status", status_after(log, a0, "FaultCrc") - a0, "<=",
+        Verdict("burst: FALLBACK + FaultCrc reported", status_after(log, a0, "FaultCrc") - a0, "<=",
                 TIMEOUT_CYCLES * cycle + TRUTH_PERIOD_S, "s"),
-        Verdict("burst: plate at limp-home (+-0.5 deg, truth)", at_limp - a0, "<=",
+        Verdict("burst: plate at limp-home +-0.5 deg", at_limp - a0, "<=",
                 TIMEOUT_CYCLES * cycle + response + TRUTH_PERIOD_S, "s"),
         Verdict("burst: recovery, settled at the setpoint",
                 settled_from(t_s, fused, setpoint_at(log, a1), etc.SETTLE_BAND_DEG, a1, sparse[0]) - a1,
@@ -322,7 +332,7 @@ def judge_sensor_fault(log_path: Path, config: RunConfig) -> tuple[list[Verdict]
     worst = max((zero_command_after(log, float(b)) - float(b) for b in in_sparse), default=math.nan)
     b1 = float(in_sparse[-1]) + cycle if in_sparse.size else math.nan
     verdicts += [
-        Verdict("intermittent: ECU safe command after each corrupted frame (worst)", worst, "<=",
+        Verdict("intermittent: ECU 0 V after a bad frame (worst)", worst, "<=",
                 TIMEOUT_CYCLES * cycle, "s"),
         Verdict("intermittent: recovery, settled at the setpoint",
                 settled_from(t_s, fused, setpoint_at(log, b1), etc.SETTLE_BAND_DEG, b1, drop[0]) - b1,
@@ -335,9 +345,9 @@ def judge_sensor_fault(log_path: Path, config: RunConfig) -> tuple[list[Verdict]
     drop_gaps = [g for g in gaps(frames, 1.5 * cycle) if g[0] < drop[1] and g[1] > drop[0]]
     c0, c1 = max(drop_gaps, key=lambda g: g[1] - g[0]) if drop_gaps else (math.nan, math.nan)
     verdicts += [
-        Verdict("drop: ECU safe command after the last sensor frame", zero_command_after(log, c0) - c0, "<=",
+        Verdict("drop: ECU 0 V after the last sensor frame", zero_command_after(log, c0) - c0, "<=",
                 (TIMEOUT_CYCLES + 1) * cycle, "s"),
-        Verdict("drop: FALLBACK + FaultTimeout in ECU_Status", status_after(log, c0, "FaultTimeout") - c0, "<=",
+        Verdict("drop: FALLBACK + FaultTimeout reported", status_after(log, c0, "FaultTimeout") - c0, "<=",
                 (TIMEOUT_CYCLES + 1) * cycle + TRUTH_PERIOD_S, "s"),
         Verdict("drop: recovery, settled at the setpoint",
                 settled_from(t_s, fused, setpoint_at(log, c1), etc.SETTLE_BAND_DEG, c1, end) - c1,
@@ -345,13 +355,13 @@ def judge_sensor_fault(log_path: Path, config: RunConfig) -> tuple[list[Verdict]
     ]
 
     # frames: gaps only in the drop window, FALLBACK only in the fault windows
-    stray = [g for g in gaps(frames, 1.5 * cycle) if not (g[0] < drop[1] and g[1] > drop[0])]
+    stray = [g for g in gaps(frames, gap_cycles(config) * cycle) if not (g[0] < drop[1] and g[1] > drop[0])]
     verdicts += [
-        Verdict("ETC_Sensor frames missing outside the drop window", len(stray), "<=", 0 if not rt else 1e9),
+        Verdict(f"ETC_Sensor gaps > {gap_cycles(config):g} cycles outside the drop window", len(stray), "<=", 0),
         Verdict("FALLBACK reported outside the fault windows",
                 fallback_outside(log, [(a0, a1), (sparse[0], b1), (c0, c1)]), "<=", 0),
     ]
-    plan = parse_faults(SENSOR_FAULTS, config.net()).extend(config.faults)
+    plan = fault_plan(SENSOR_FAULTS, config)
     bus, bus_m = bus_verdicts(log, config, etc.LOOP_MESSAGES, faulted=faulted_messages(plan, config))
     metrics["fallback_intervals"] = float(len(ecu_fallback_intervals(log)))
     return [*verdicts, *bus], {**metrics, **bus_m}
@@ -385,15 +395,15 @@ def judge_pta_timeout(log_path: Path, config: RunConfig) -> tuple[list[Verdict],
     log = log_of(log_path, config)
     cycle = float(config.params.get("ecu_period_s", PTA_CYCLE_S))
     window = _window(PTA_TIMEOUT_FAULTS, config, Silence)
-    params = _plant_params("pta", config)
+    params = _pta_params(config)
     t_last = silence_gap(log, "PTA_ValveCmd", cycle, window)[0]
     response = pta_vent_s(params, angle_before(log, t_last))
     sensor = log["PTA_Sensor"]
-    stop = params.lower_stop_deg  # type: ignore[attr-defined]
+    stop = params.lower_stop_deg
     closed = sensor["ThrottleAngle"] <= stop + 1.0 + 0.6 if sensor.t.size else np.zeros(0, dtype=bool)
     return silenced_ecu_verdicts(
         log, config, loop="pta", spec=PTA_TIMEOUT_FAULTS, cycle=cycle, command="PTA_ValveCmd",
-        response_s=response, response_label="throttle closed (within 1 deg of the stop)",
+        response_s=response, response_label="throttle closed (1 deg from the stop)",
         settle_band=pta.SETTLE_BAND_DEG, settle_limit=pta.SETTLE_LIMIT_S, reached=closed, reached_t=sensor.t,
         loop_messages=pta.LOOP_MESSAGES)
 
@@ -453,7 +463,7 @@ def judge_stress(log_path: Path, config: RunConfig) -> tuple[list[Verdict], dict
         Verdict(f"frames lost vs the {100 * DROP_RATE:g} % drop rate: |lost % - drop %|",
                 abs(lost_pct - 100 * DROP_RATE), "<=", LOST_SHARE_TOLERANCE_PCT, "%"),
     ]
-    plan = parse_faults(STRESS_FAULTS, config.net()).extend(config.faults)
+    plan = fault_plan(STRESS_FAULTS, config)
     bus, bus_m = bus_verdicts(log, config, etc.LOOP_MESSAGES, faulted=faulted_messages(plan, config),
                               check_load=False)
     metrics = {**step_m, "lost_pct": lost_pct, "babble_frames": float(unknown), "babbler_id": float(babbler),

@@ -106,7 +106,7 @@ def judge_step(log_path: Path, config: RunConfig) -> tuple[list[Verdict], dict[s
     switches = valve_switches(log)
     rate = switches / max(log.duration, 1e-9)
     verdicts = [
-        Verdict(f"settle time to +-{SETTLE_BAND_DEG:g} deg (worst step)", worst["settle"], "<=",
+        Verdict(f"settle time +-{SETTLE_BAND_DEG:g} deg (worst step)", worst["settle"], "<=",
                 SETTLE_LIMIT_S + (REALTIME_SETTLE_EXTRA_S if rt else 0.0), "s"),
         Verdict("steady error (worst step)", worst["steady"], "<=",
                 STEADY_LIMIT_DEG + (REALTIME_ANGLE_EXTRA_DEG if rt else 0.0), "deg"),
@@ -121,7 +121,7 @@ def judge_step(log_path: Path, config: RunConfig) -> tuple[list[Verdict], dict[s
 
 
 def compare_step(main: RunResult, baselines: Sequence[RunResult], config: RunConfig) -> list[Verdict]:
-    return [better_than(main, baselines, ("settle time to +-2 deg (worst step)", "steady error (worst step)",
+    return [better_than(main, baselines, ("settle time +-2 deg (worst step)", "steady error (worst step)",
                                           "valve switching rate"), against="pid")]
 
 

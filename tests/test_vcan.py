@@ -29,6 +29,15 @@ from typing import Any
 
 import can
 import pytest
+from socketcan_support import (
+    CHANNEL,
+    TOOL_TIMEOUT_S,
+    can_utility,
+    raw_receivers,
+    require_vcan,
+    socketcan_bus,
+    wait_for_new_receiver,
+)
 
 import tools.vcan as vcan_module
 from canhil.cli import main, vcan_cmd
@@ -43,66 +52,10 @@ from tools.vcan import (
     vcan_up,
 )
 
-CHANNEL = "vcan0"
-REQUIRE_SOCKETCAN = os.environ.get("CANHIL_REQUIRE_SOCKETCAN") == "1"
-TOOL_TIMEOUT_S = 60.0  # generous: the VM runs under software emulation
-
-
-def _unavailable(reason: str) -> None:
-    """Skip, or fail where the CI tier requires SocketCAN."""
-    if REQUIRE_SOCKETCAN:
-        pytest.fail(f"CANHIL_REQUIRE_SOCKETCAN=1 but: {reason}")
-    pytest.skip(reason)
-
-
 @pytest.fixture(scope="module")
 def vcan0() -> str:
     """The name of an up ``vcan0``, brought up if this host can; else skip."""
-    available, reason = vcan_available(CHANNEL)
-    if available:
-        try:
-            vcan_up(CHANNEL)
-        except VcanError as exc:
-            available, reason = False, str(exc)
-    if not available:
-        _unavailable(reason)
-    return CHANNEL
-
-
-def _can_utility(name: str) -> str:
-    """Path of a can-utils program, or skip (fail under the CI tier)."""
-    path = shutil.which(name)
-    if path is None:
-        _unavailable(f"{name} not found: install can-utils")
-    assert path is not None
-    return path
-
-
-def _socketcan_bus(channel: str, **kwargs: Any) -> can.BusABC:
-    return can.Bus(interface="socketcan", channel=channel, **kwargs)
-
-
-def _receivers(channel: str) -> int | None:
-    """Number of CAN_RAW receivers on ``channel`` that take every frame, if known."""
-    try:
-        text = Path("/proc/net/can/rcvlist_all").read_text()
-    except OSError:
-        return None
-    return sum(1 for line in text.splitlines() if line.split()[:1] == [channel])
-
-
-def _wait_for_new_receiver(channel: str, before: int | None, timeout_s: float = 20.0) -> None:
-    """Block until one more raw socket listens on ``channel`` (a started candump)."""
-    if before is None:
-        time.sleep(1.0)
-        return
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        now = _receivers(channel)
-        if now is not None and now > before:
-            return
-        time.sleep(0.02)
-    pytest.fail(f"no new receiver on {channel} within {timeout_s} s")
+    return require_vcan(CHANNEL)
 
 
 # ---------------------------------------------------------------------------
@@ -124,7 +77,7 @@ with can.Bus(interface="socketcan", channel=channel) as bus:
 def test_frames_between_two_processes_arrive_in_order(vcan0: str) -> None:
     can_id, count = 0x5A5, 50
     filters: list[can.typechecking.CanFilter] = [{"can_id": can_id, "can_mask": 0x7FF}]
-    with _socketcan_bus(vcan0, can_filters=filters) as receiver:
+    with socketcan_bus(vcan0, can_filters=filters) as receiver:
         sender = subprocess.run(
             [sys.executable, "-c", SENDER_SCRIPT, vcan0, hex(can_id), str(count)],
             capture_output=True,
@@ -145,9 +98,9 @@ def test_frames_between_two_processes_arrive_in_order(vcan0: str) -> None:
 
 @pytest.mark.socketcan
 def test_cansend_frame_is_received_by_python_can(vcan0: str) -> None:
-    cansend = _can_utility("cansend")
+    cansend = can_utility("cansend")
     filters: list[can.typechecking.CanFilter] = [{"can_id": 0x123, "can_mask": 0x7FF}]
-    with _socketcan_bus(vcan0, can_filters=filters) as receiver:
+    with socketcan_bus(vcan0, can_filters=filters) as receiver:
         subprocess.run([cansend, vcan0, "123#DEADBEEF"], check=True, timeout=TOOL_TIMEOUT_S)
         message = receiver.recv(timeout=5.0)
     assert message is not None, "cansend's frame did not arrive"
@@ -170,10 +123,10 @@ def _interop_frames() -> list[can.Message]:
 
 @pytest.mark.socketcan
 def test_candump_capture_parses_with_canutils_log_reader(vcan0: str, tmp_path: Path) -> None:
-    candump = _can_utility("candump")
+    candump = can_utility("candump")
     frames = _interop_frames()
     capture = tmp_path / "capture.log"
-    before = _receivers(vcan0)
+    before = raw_receivers(vcan0)
     with capture.open("w") as out:
         dump = subprocess.Popen(
             [candump, "-L", "-n", str(len(frames)), vcan0],
@@ -182,8 +135,8 @@ def test_candump_capture_parses_with_canutils_log_reader(vcan0: str, tmp_path: P
             text=True,
         )
         try:
-            _wait_for_new_receiver(vcan0, before)
-            with _socketcan_bus(vcan0) as sender:
+            wait_for_new_receiver(vcan0, before)
+            with socketcan_bus(vcan0) as sender:
                 for frame in frames:
                     sender.send(frame)
             _, stderr = dump.communicate(timeout=TOOL_TIMEOUT_S)
@@ -203,14 +156,14 @@ def test_candump_capture_parses_with_canutils_log_reader(vcan0: str, tmp_path: P
 
 @pytest.mark.socketcan
 def test_canplayer_replays_a_python_can_log(vcan0: str, tmp_path: Path) -> None:
-    canplayer = _can_utility("canplayer")
+    canplayer = can_utility("canplayer")
     frames = _interop_frames()
     log = tmp_path / "replay.log"
     with can.CanutilsLogWriter(log, channel=vcan0) as writer:
         for index, frame in enumerate(frames):
             frame.timestamp = 1000.0 + index * 0.002
             writer.on_message_received(frame)
-    with _socketcan_bus(vcan0) as receiver:
+    with socketcan_bus(vcan0) as receiver:
         subprocess.run([canplayer, "-I", str(log)], check=True, timeout=TOOL_TIMEOUT_S)
         received: list[can.Message] = []
         while len(received) < len(frames):
@@ -231,7 +184,7 @@ def _bcm_periods(channel: str, period_s: float, duration_s: float) -> list[float
     filters: list[can.typechecking.CanFilter] = [{"can_id": can_id, "can_mask": 0x7FF}]
     message = can.Message(arbitration_id=can_id, data=bytes(8), is_extended_id=False)
     stamps: list[float] = []
-    with _socketcan_bus(channel) as sender, _socketcan_bus(channel, can_filters=filters) as receiver:
+    with socketcan_bus(channel) as sender, socketcan_bus(channel, can_filters=filters) as receiver:
         task = sender.send_periodic(message, period_s, duration=duration_s)
         try:
             # The kernel's broadcast manager, not python-can's thread fallback.

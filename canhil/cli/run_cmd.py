@@ -86,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
                 result, _ = run_realtime(scenario, replace(config, controller=controller), sub,
                                          interface=args.interface, channel=args.channel,
                                          bitrate=args.bitrate if args.bitrate != 500_000 else None,
-                                         faults=args.faults, params=args.param, priority=args.rt_priority)
+                                         faults=args.faults, params=args.param, priority=args.rt_priority,
+                                         bus_options=args.bus_option)
                 results.append(result)
             scenario.finish(results, config)
         else:

@@ -304,11 +304,16 @@ def test_realtime_plant_exits_cleanly_on_ctrl_c(tmp_path: Path) -> None:
     plant = subprocess.Popen(PLANT_CMD + ["plant", "pta", "--interface", "udp_multicast",
                                           "--channel", _group(), "--log", str(log)],
                              stderr=subprocess.PIPE, text=True)
-    assert plant.stderr is not None
-    assert "plant pta on" in plant.stderr.readline()  # printed when it starts running
-    time.sleep(1.0)
-    plant.send_signal(signal.SIGINT)
-    _, err = plant.communicate(timeout=20)
+    try:
+        assert plant.stderr is not None
+        assert "plant pta on" in plant.stderr.readline()  # printed when it starts running
+        time.sleep(1.0)
+        plant.send_signal(signal.SIGINT)
+        _, err = plant.communicate(timeout=20)
+    finally:
+        if plant.poll() is None:  # a failed assertion must not leave the plant sending
+            plant.kill()
+            plant.wait()
     assert plant.returncode == 0, err
     assert "frames sent" in err
     frames = list(can.LogReader(str(log)))  # a BLF that was not closed does not read back

@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import shutil
 import statistics
 import subprocess
 import sys
@@ -25,7 +23,6 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import can
 import pytest
@@ -51,6 +48,7 @@ from tools.vcan import (
     vcan_link,
     vcan_up,
 )
+
 
 @pytest.fixture(scope="module")
 def vcan0() -> str:

@@ -39,10 +39,12 @@ def _ext_modules() -> list:
     try:
         from mypyc.build import mypycify
 
-        modules = mypycify(COMPILED, opt_level="3", group_name="canhil_native")
+        # the build environment has no python-can or cantools: their types are Any there
+        flags = ["--ignore-missing-imports", "--no-warn-unused-ignores"]
+        modules = mypycify([*flags, *COMPILED], opt_level="3", group_name="canhil_native")
         for ext in modules:
             ext.optional = True  # a C compiler failure leaves the pure-Python modules in charge
-    except Exception as exc:  # compilation is an optimisation, never a requirement
+    except (Exception, SystemExit) as exc:  # compilation is an optimisation, never a requirement
         print(f"canhil: mypyc compilation unavailable ({exc}); installing pure Python", file=sys.stderr)
         manifest.unlink(missing_ok=True)
         return []

@@ -93,6 +93,10 @@ class EtcSmcGains:
     observer's one-step prediction (1: the raw sample; < 1 filters the sensor noise)."""
     ramp_jump_deg: float = 1.5
     """Setpoint changes up to this size are a ramp (their rate is ẋ_r of (66)); larger: a step."""
+    ramp_hold_extra_s: float = 1e-3
+    """After a ramp sample, x_r keeps its rate for the interval over which that sample came
+    (one ``Driver_Cmd`` frame, measured) plus this much (frame jitter), then stops at the last
+    value received: a ramp that has ended overshoots its target by at most one frame's move."""
 
     @classmethod
     def for_period(cls, period_s: float, **overrides: float) -> EtcSmcGains:
@@ -287,6 +291,9 @@ class EtcSlidingModeController:
         self.current_pole = g.current_pole
         self.disturbance_share = g.disturbance_share
         self.ramp_jump = g.ramp_jump_deg * DEG
+        period = self.timing.period_s
+        self.ramp_hold_extra_steps = max(round(g.ramp_hold_extra_s / period), 0)
+        self.ramp_hold_max_steps = max(round(0.03 / period), 1)
         self.position_gain = g.position_gain
         self._delay_key = -1
         self._delay_cache: dict[float, tuple[float, float]] = {}
@@ -321,25 +328,47 @@ class EtcSlidingModeController:
         self.setpoint = math.nan
         self.setpoint_rate = 0.0
         self._since_change = 0
+        self.ramp_rate = 0.0
+        self._hold_steps = 0
+        self._ramp_samples = 0
 
     def _reference(self, setpoint: float) -> tuple[float, float]:
-        """x_r and ẋ_r from the setpoint stream: small changes are a ramp, large ones a step."""
+        """x_r and ẋ_r from the setpoint stream: small changes are a ramp, large ones a step.
+
+        A ramp sample is extrapolated at the estimated rate for as long as the
+        interval that brought it (one frame) plus ``ramp_hold_extra_s``; if no
+        new value has come by then the ramp has ended and x_r is the last
+        value (at most one frame's move past the target, not a fixed hold).
+        """
         period = self.timing.period_s
         last = self.setpoint
         if setpoint != last:
             jump = setpoint - last
-            if self._since_change and -self.ramp_jump < jump < self.ramp_jump:
-                rate = jump / (self._since_change * period)
-                self.setpoint_rate += 0.5 * (rate - self.setpoint_rate)
-            else:
-                self.setpoint_rate = 0.0
+            steps = self._since_change
+            if steps and -self.ramp_jump < jump < self.ramp_jump:
+                rate = jump / (steps * period)
+                if steps > self.ramp_hold_max_steps:
+                    # the first change after a hold: a small step or the start of a ramp; half
+                    # its mean rate (a gentle push that helps the plate break away)
+                    self.ramp_rate = 0.5 * rate
+                    self._ramp_samples = 0
+                elif self._ramp_samples:
+                    self.ramp_rate += 0.5 * (rate - self.ramp_rate)
+                else:  # the second sample of a ramp: its first real rate, nothing to smooth
+                    self.ramp_rate = rate
+                    self._ramp_samples = 1
+            else:  # a step
+                self.ramp_rate = 0.0
+                self._ramp_samples = 0
+            self._hold_steps = min(steps + self.ramp_hold_extra_steps, self.ramp_hold_max_steps)
             self.setpoint = setpoint
             self._since_change = 0
-        self._since_change += 1
-        if self._since_change * period > 0.03:
+        since = self._since_change = self._since_change + 1
+        if since > self._hold_steps:  # no new sample within a frame: the ramp has ended
             self.setpoint_rate = 0.0
-        rate = self.setpoint_rate
-        return setpoint + rate * (self._since_change - 1) * period, rate
+            return setpoint, 0.0
+        rate = self.setpoint_rate = self.ramp_rate
+        return setpoint + rate * (since - 1) * period, rate
 
     def step(self, position_deg: float, current_a: float, setpoint_deg: float,
              delay_s: float | None = None) -> float:

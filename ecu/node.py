@@ -454,8 +454,10 @@ class TractionEcuNode(EcuNode):
                  smc_gains: TractionSmcGains | None = None,
                  dofsac_gains: DofsacGains | None = None,
                  optimizer_gains: OptimalDofsacGains | None = None,
-                 torque_map: Any = None) -> None:
-        super().__init__(network, controller, period_s, phase_s)
+                 torque_map: Any = None, status_phase_s: float | None = None) -> None:
+        # the estimates go out just after the step that computed them (not a period late)
+        super().__init__(network, controller, period_s, phase_s,
+                         phase_s + 0.0003 if status_phase_s is None else status_phase_s)
         self.nominal = nominal or TractionNominal()
         self.engine = self._input("Engine_Status")
         self.wheels = self._input("Wheel_Speeds")
@@ -489,7 +491,10 @@ class TractionEcuNode(EcuNode):
             wheels = self.wheels.values if self.fresh(self.wheels, t_ns) else None
             driven = wheels["DrivenWheelSpeed"] if wheels else 0.0
             undriven = wheels["UndrivenWheelSpeed"] if wheels else 0.0
-            u = ctl.step(engine["EngineSpeed"], engine["ThrottleAngle"], driven, undriven)
+            # sample age (the frame's flight before its arrival) plus the command's flight
+            sampled = self.engine.last_rx_ns
+            delay = ((t_ns - sampled) * 1e-9 if sampled is not None else 0.0) + 2.0 * self.frame_s
+            u = ctl.step(engine["EngineSpeed"], engine["ThrottleAngle"], driven, undriven, delay)
             self.estimates["TireForceEstimate"] = ctl.force_estimate
         self.control_output = u
         self._command["SparkTorqueMultiplier"] = u

@@ -123,6 +123,10 @@ class TractionNominal:
     """Overall ratio K_g, first gear **[G]**."""
     engine_inertia: float = 0.14
     """J_e, kg·m²."""
+    shaft_stiffness: float = 4600.0
+    """k_s of both half-shafts together, N·m/rad at the wheel (plant-parameters.md)."""
+    shaft_damping: float = 46.0
+    """c_s of both half-shafts together, N·m·s/rad at the wheel (plant-parameters.md)."""
     wheel_damping: float = 0.0
     """B_w, N·m·s/rad at the wheel **[ecu]** (unknown, neglected)."""
     engine_damping: float = 0.01

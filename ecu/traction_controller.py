@@ -19,7 +19,7 @@ torque multiplier u ∈ [u_min, 1] (1: no intervention):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from ecu.estimators import LowPass
 from ecu.nominal import TorqueMap, TractionNominal, engine_torque_map
@@ -30,22 +30,36 @@ KMH_TO_M_S = 1.0 / 3.6
 
 
 class WheelForceEstimator:
-    """Tire force from the discrete disturbance estimator (17) on the wheel equation (49).
+    """Tire force from the discrete disturbance estimator (17) on the wheel equation.
 
-    The slow model (49), ``ẇ = −ā2·w + b̄2·F_d + ā3·T_e(w, Θ)·u``, is
-    ``ẇ = f + g·u + δ`` with the tire force in the disturbance δ = b̄2·F_d.
-    With ``w = n/K_g`` from the measured engine speed and T_e from the ECU's
-    torque map, δ̃_k = (w_k − w_{k−1})/T − f_{k−1} − g_{k−1}·u_{k−1} (17) gives
-    F̂ = δ̃/b̄2, low-pass filtered (the equivalent-value filter (9)) against the
-    driveline shuffle and the speed quantization.
+    Three estimates of the same force F_d, each (17) on one equation of the
+    driveline (48), are blended by complementary filters, each where it is
+    best:
 
-    A torque-map error ΔT biases that estimate by −ā3·ΔT·u/b̄2 (hundreds of
-    newtons for a few N·m). The same estimator (17) on the vehicle equation,
-    ``V̇ = −(c/m)·V² + F_d/m`` (the undriven wheels), gives an unbiased but
-    noisier force; a complementary filter takes the fast part from the wheel
-    equation and the slow part from the vehicle equation, and the bias gives
-    the torque-map correction used in B̂. Without the undriven wheel speed the
-    correction is frozen.
+    * **shaft** (fast part): the driven-wheel equation ``J_w·ẇ = T_s − r·F_d − B_w·w``
+      with the half-shaft torque ``T_s = k_s·Ψ + c_s·(n/K_g − w)``, the twist Ψ
+      integrated from the measured engine and driven-wheel speeds (trapezoidal,
+      Ψ̇ = n/K_g − w). No torque map and no multiplier timing in it, and only
+      the small wheel inertia multiplies a differentiated speed, so it follows a
+      surface change or a spin-up within a sample with little noise; but Ψ's
+      constant is unknown and its integral drifts.
+    * **torque** (middle part): the two-inertia sum of the wheel and engine
+      equations, ``J_w·ẇ + K_g²·J_e·ṅ/K_g = K_g·ū·T_e − B_w·w − K_g²·B_e·n/K_g − r·F_d``,
+      with T_e from the ECU's map (trapezoidal over the period) and ū the mean
+      multiplier over the period (the previous command up to the actuation
+      delay, the new one after it). It sets the shaft estimate's offset
+      (time constant ``tau_s``), except over periods where the map torque is not
+      known well enough: a torque step between samples (a pedal step) or the
+      fuel-cut band near the rev limit, where the torque is a steep function of
+      rpm; then the offset is held.
+    * **vehicle** (slow part): ``m·V̇ = F_d − c·V²`` on the undriven wheels, unbiased
+      but noisy; its difference from the blend, filtered (``vehicle_tau_s`` then
+      ``bias_tau_s``), removes the bias of a torque-map error, of the unknown
+      wheel damping and of the twist drift, and gives the torque-map correction
+      used in B̂.
+
+    Without the driven-wheel speed the shaft part is off (w = n/K_g: the slow
+    model (49)); without the undriven wheel speed the bias is frozen.
 
     Parameters
     ----------
@@ -54,98 +68,149 @@ class WheelForceEstimator:
     period_s
         T.
     tau_s
-        Time constant of the fast (wheel-equation) force filter.
-    vehicle_tau_s
-        Time constant of the vehicle-equation force filter (and of the wheel
-        force compared with it, so that their lags match).
-    bias_tau_s
-        Time constant of the bias correction.
+        Time constant of the torque-equation offset of the shaft estimate.
+    vehicle_tau_s, bias_tau_s
+        The two filters of the vehicle-equation bias correction.
+    output_tau_s
+        Optional low-pass of the published estimate (0: none).
+    torque_step_nm
+        A map torque change between samples above this (per unit of the map's
+        peak torque) stops the torque equation's update for that period.
+    rev_margin_rpm
+        The torque equation is not used above ``rev_limit_rpm`` minus this.
     """
 
     def __init__(self, nominal: TractionNominal, torque_map: TorqueMap, period_s: float,
-                 tau_s: float = 0.03, vehicle_tau_s: float = 0.1,
-                 bias_tau_s: float = 0.1) -> None:
+                 tau_s: float = 0.1, vehicle_tau_s: float = 0.1, bias_tau_s: float = 0.1,
+                 output_tau_s: float = 0.0, torque_step_share: float = 0.08,
+                 rev_margin_rpm: float = 50.0) -> None:
         self.nominal = nominal
         self.torque_map = torque_map
         self.period_s = period_s
-        self.a2 = nominal.a2_bar
-        self.b2 = nominal.b2_bar
-        self.a3 = nominal.a3_bar
         self.gear = nominal.gear_ratio
+        self.radius = nominal.wheel_radius_m
         self.mass = nominal.mass_kg
         self.drag_per_mass = nominal.drag / nominal.mass_kg
-        self.fast = LowPass(tau_s, period_s)
-        self.wheel_slow = LowPass(vehicle_tau_s, period_s)
-        self.vehicle_slow = LowPass(vehicle_tau_s, period_s)
+        self.wheel_inertia = nominal.wheel_inertia
+        self.engine_inertia_w = nominal.engine_inertia * nominal.gear_ratio**2
+        self.wheel_damping = nominal.wheel_damping
+        self.engine_damping_w = nominal.engine_damping * nominal.gear_ratio**2
+        self.stiffness = nominal.shaft_stiffness
+        self.shaft_damping = nominal.shaft_damping
+        self.cut_rpm = nominal.rev_limit_rpm - rev_margin_rpm
+        peak = max((max(row) for row in torque_map.table), default=1.0)
+        self.torque_step = torque_step_share * max(peak, 1.0)
+        self.offset_gain = -math.expm1(-period_s / tau_s)
+        self.vehicle_gain = -math.expm1(-period_s / vehicle_tau_s)
+        self.bias_gain = -math.expm1(-period_s / bias_tau_s)
+        self.output_gain = -math.expm1(-period_s / output_tau_s) if output_tau_s > 0.0 else 1.0
         self.multiplier_slow = LowPass(vehicle_tau_s, period_s)
-        self.bias_filter = LowPass(bias_tau_s, period_s)
         self.reset()
 
     def reset(self) -> None:
+        self._we_prev: float | None = None
         self._w_prev: float | None = None
         self._v_prev: float | None = None
-        self._u_prev = 1.0
-        self._torque_prev = 0.0
+        self._rpm_prev = 0.0
         self._torque = 0.0
+        self._torque_prev = 0.0
+        self._shaft_prev = 0.0
+        self._u_now = 1.0
+        self._u_mean = 1.0
+        self.twist = 0.0
+        self.offset = 0.0
+        self._offset_ready = False
+        self.vehicle_lag = 0.0
+        self.bias = 0.0
+        self.blend = 0.0
         self.raw = 0.0
-        for f in (self.fast, self.wheel_slow, self.vehicle_slow, self.bias_filter):
-            f.value = 0.0
+        self.torque_force = 0.0
+        self.shaft_force = 0.0
+        self.trusted = False
+        self._force = 0.0
         self.multiplier_slow.value = 1.0
-        self._steps = 0
 
     @property
     def force(self) -> float:
         """Tire-force estimate F̂_d, N."""
-        return self.fast.value + self.bias_filter.value
+        return self._force
 
     @property
-    def vehicle_force(self) -> float:
-        """The slower force estimate from the vehicle equation, N."""
-        return self.vehicle_slow.value
+    def unfiltered(self) -> float:
+        """The blend plus the vehicle-equation correction (before the output filter), N."""
+        return self.blend + self.bias
 
     @property
     def torque_correction(self) -> float:
-        """Torque-map error implied by the bias, N·m (ΔT = −bias·b̄2/(ā3·ū))."""
+        """Torque-map error implied by the bias, N·m (ΔT = bias·r_e/(K_g·ū))."""
         u = self.multiplier_slow.value
-        return -self.bias_filter.value * self.b2 / (self.a3 * u) if u > 0.05 else 0.0
+        return self.bias * self.radius / (self.gear * u) if u > 0.05 else 0.0
 
     def update(self, engine_rpm: float, throttle_deg: float,
-               vehicle_speed_m_s: float | None = None) -> float:
-        """Take the new sample; return the force estimate (N)."""
-        w = engine_rpm * RPM_TO_RAD_S / self.gear
+               vehicle_speed_m_s: float | None = None,
+               wheel_speed_m_s: float | None = None) -> float:
+        """Take the new samples (engine rpm, throttle, undriven and driven wheel speeds in m/s);
+        return the force estimate (N)."""
         period = self.period_s
-        if self._w_prev is not None:
-            known = -self.a2 * self._w_prev + self.a3 * self._torque_prev * self._u_prev
-            delta = (w - self._w_prev) / period - known          # (17): δ̃ = b̄2·F̂
-            raw = delta / self.b2
-            self.raw = raw
-            first = self._steps == 0
-            if first:
-                self.fast.value = self.wheel_slow.value = raw
+        we = engine_rpm * RPM_TO_RAD_S / self.gear
+        w = wheel_speed_m_s / self.radius if wheel_speed_m_s is not None else we
+        torque = self.torque_map.torque(engine_rpm, throttle_deg)
+        rel = we - w
+        we_prev, w_prev = self._we_prev, self._w_prev
+        if we_prev is not None and w_prev is not None:
+            r = self.radius
+            w_mean = 0.5 * (w + w_prev)
+            wheel_accel = (w - w_prev) / period
+            known = self.wheel_damping * w_mean + self.wheel_inertia * wheel_accel
+            # torque equation (17) on the sum of the wheel and engine equations
+            torque_force = (self.gear * self._u_mean * 0.5 * (torque + self._torque_prev) - known
+                            - self.engine_damping_w * 0.5 * (we + we_prev)
+                            - self.engine_inertia_w * (we - we_prev) / period) / r
+            self.torque_force = self.raw = torque_force
+            trusted = (-self.torque_step < torque - self._torque_prev < self.torque_step
+                       and engine_rpm < self.cut_rpm and self._rpm_prev < self.cut_rpm)
+            self.trusted = trusted
+            if wheel_speed_m_s is not None:
+                # shaft equation (17) on the driven wheel, the twist from the speeds
+                self.twist += 0.5 * period * (rel + (we_prev - w_prev))
+                shaft = self.stiffness * self.twist + self.shaft_damping * rel
+                shaft_force = (0.5 * (shaft + self._shaft_prev) - known) / r
+                self._shaft_prev = shaft
             else:
-                self.fast.update(raw)
-                self.wheel_slow.update(raw)
-            self.multiplier_slow.update(self._u_prev)
-            if vehicle_speed_m_s is not None and self._v_prev is not None:
-                v_prev = self._v_prev
-                force_v = self.mass * ((vehicle_speed_m_s - v_prev) / period
-                                       + self.drag_per_mass * v_prev * v_prev)
-                if self.vehicle_slow.value == 0.0 and first:
-                    self.vehicle_slow.value = force_v
-                else:
-                    self.vehicle_slow.update(force_v)
-                if self._steps > 5:
-                    self.bias_filter.update(self.vehicle_slow.value - self.wheel_slow.value)
-            self._steps += 1
-        self._w_prev = w
+                shaft_force = 0.0
+            self.shaft_force = shaft_force
+            if not self._offset_ready:
+                if trusted:
+                    self.offset = torque_force - shaft_force
+                    self._offset_ready = True
+            elif trusted:
+                self.offset += self.offset_gain * (torque_force - shaft_force - self.offset)
+            if self._offset_ready:
+                blend = self.blend = shaft_force + self.offset
+                if vehicle_speed_m_s is not None and self._v_prev is not None:
+                    v_prev = self._v_prev
+                    force_v = self.mass * ((vehicle_speed_m_s - v_prev) / period
+                                           + self.drag_per_mass * v_prev * v_prev)
+                    self.vehicle_lag += self.vehicle_gain * (force_v - blend - self.vehicle_lag)
+                    self.bias += self.bias_gain * (self.vehicle_lag - self.bias)
+                self._force += self.output_gain * (blend + self.bias - self._force)
+            self.multiplier_slow.update(self._u_mean)
+        else:
+            self.twist = 0.0
+            self._shaft_prev = self.shaft_damping * rel
+        self._we_prev, self._w_prev = we, w
         self._v_prev = vehicle_speed_m_s
-        self._torque = self.torque_map.torque(engine_rpm, throttle_deg)
-        return self.force
+        self._rpm_prev = engine_rpm
+        self._torque_prev = torque
+        self._torque = torque
+        return self._force
 
-    def applied(self, multiplier: float) -> None:
-        """Record the multiplier that acts over the coming period (for the next (17))."""
-        self._u_prev = multiplier
-        self._torque_prev = self._torque
+    def applied(self, multiplier: float, delay_s: float = 0.0) -> None:
+        """Record the multiplier computed from the latest samples: it acts from ``delay_s``
+        after them (the previous one before), so the coming period's mean ū weighs both."""
+        share = min(max(delay_s / self.period_s, 0.0), 1.0)
+        self._u_mean = share * self._u_now + (1.0 - share) * multiplier
+        self._u_now = multiplier
 
     @property
     def torque(self) -> float:
@@ -180,10 +245,40 @@ class TractionSmcGains:
     :class:`WheelForceEstimator`), √1.5 for an uncorrected ±20 % map."""
     delta_a: float = 0.0
     """δ_A, rad/s²: bound on the error of Â."""
-    force_tau_s: float = 0.04
+    force_tau_s: float = 0.02
+    """Output filter of the force estimate (see :class:`WheelForceEstimator`)."""
+    offset_tau_s: float = 0.1
+    """Time constant of the torque-equation offset of the shaft estimate."""
+    vehicle_tau_s: float = 0.1
+    bias_tau_s: float = 0.1
+    """The two filters of the vehicle-equation bias correction."""
     equivalent_tau_s: float = 0.0
     """Extra filter of the force used in Â (0: none; a lagging Â lets the slip drift)."""
     min_speed_m_s: float = 1.0
+    actuation_delay_s: float = 0.0
+    """From the samples to the new multiplier acting at the engine (when the caller does not
+    say: the node passes the measured sample age plus the frame times)."""
+    stable_slip: float = 0.02
+    """Below this traction slip the tire is taken to be on the stable side of its curve."""
+    knee_elasticity: float = 0.3
+    """Intervene when the force's slope over the last ``slope_slip`` of slip increase is below
+    this share of F̂/λ (the curve has bent over: near or past the peak)."""
+    slope_slip: float = 0.02
+    """The slip rise over which that slope is measured (several times the slip's noise)."""
+    spin_slip: float = 0.25
+    """Intervene above this slip in any case (a spinning wheel)."""
+    reach_exit_drop: float = 0.05
+    reach_exit_drop_min_n: float = 150.0
+    """The reaching phase (u = u_min) ends once the slip is back at the knee or the force has
+    fallen this share (at least ``reach_exit_drop_min_n``, above the estimate's noise) below
+    its largest value in the phase: the slip has come back across the peak."""
+    release_s: float = 0.2
+    release_share: float = 0.8
+    release_slip: float = 0.5
+    """Stop intervening once, for ``release_share`` of the time (filtered with ``release_s``),
+    the law has asked for u ≥ 1 or the slip has stayed below ``release_slip`` × the knee's:
+    the engine cannot take the tire past its peak (the torque-limited, no-needless-cut case,
+    e.g. after a driveline shuffle carried the slip over the knee once)."""
 
 
 class TractionSlidingModeController:
@@ -224,64 +319,153 @@ class TractionSlidingModeController:
         self.gains = gains or TractionSmcGains()
         self.torque_map = torque_map or engine_torque_map(self.nominal)
         g = self.gains
-        self.estimator = WheelForceEstimator(self.nominal, self.torque_map, period_s, g.force_tau_s)
+        self.estimator = WheelForceEstimator(self.nominal, self.torque_map, period_s,
+                                             g.offset_tau_s, g.vehicle_tau_s, g.bias_tau_s,
+                                             g.force_tau_s)
         self.slow_force = LowPass(max(g.equivalent_tau_s, 1e-9), period_s)
         self.memory_decay = math.exp(-period_s / g.peak_memory_s)
         self.radius = self.nominal.wheel_radius_m
+        self.full_share = LowPass(g.release_s, period_s)
         self.reset()
 
     def reset(self) -> None:
         self.estimator.reset()
-        g = self.gains
-        # climb_rate is replaced every step by λ·(F^r − F̂); the value here only seeds it
-        self.switch = PeriodicSwitchingOptimizer(1.0, 1.0, g.alpha_min_n, self.period_s, 0.0)
         self.multiplier = 1.0
         self.surface = 0.0
         self.peak_memory = 0.0
         self.reference = self.gains.reference_min_n
         self.slow_force.value = 0.0
         self._first = True
+        self.slip = 0.0
+        self._release()
+
+    def _release(self) -> None:
+        """Stop intervening (u = 1); re-arm the knee detector and the switching function."""
+        g = self.gains
+        self.intervening = False
+        self.reaching = False
+        self.knee_slip = math.inf
+        self.reach_peak = 0.0
+        self._anchor_slip = math.inf
+        self._anchor_force = 0.0
+        self.full_share.value = 0.0
+        # climb_rate is replaced every step by λ·(F^r − F̂); the value here only seeds it
+        self.switch = PeriodicSwitchingOptimizer(1.0, 1.0, g.alpha_min_n, self.period_s, 0.0)
 
     @property
     def force_estimate(self) -> float:
         return self.estimator.force
 
+    def _past_knee(self, slip: float, force: float) -> bool:
+        """Whether the tire has left the stable side of its curve (the force no longer rises
+        with the slip as on the linear part), from the estimated force and the measured slip;
+        sets :attr:`knee_slip` (where the force stopped rising) when it has."""
+        g = self.gains
+        anchor = self._anchor_slip
+        if slip >= g.spin_slip:
+            self.knee_slip = min(anchor, g.spin_slip)
+            return True
+        if slip <= anchor or slip < g.stable_slip:
+            self._anchor_slip, self._anchor_force = slip, force
+            return False
+        rise = slip - anchor
+        if rise < g.slope_slip:
+            return False
+        slope = (force - self._anchor_force) / rise
+        self._anchor_slip, self._anchor_force = slip, force
+        if force <= 0.0 or slope < g.knee_elasticity * force / slip:
+            self.knee_slip = anchor
+            return True
+        return False
+
     def step(self, engine_rpm: float, throttle_deg: float, driven_kmh: float,
-             undriven_kmh: float) -> float:
-        """One period → spark torque multiplier."""
+             undriven_kmh: float, delay_s: float | None = None) -> float:
+        """One period → spark torque multiplier (``delay_s``: sample to actuation, if known)."""
         nom = self.nominal
         g = self.gains
         est = self.estimator
-        force = est.update(engine_rpm, throttle_deg, undriven_kmh * KMH_TO_M_S)
+        vehicle = undriven_kmh * KMH_TO_M_S
+        wheel = driven_kmh * KMH_TO_M_S
+        force = est.update(engine_rpm, throttle_deg, vehicle,
+                           wheel if driven_kmh > 0.0 else None)
         w = engine_rpm * RPM_TO_RAD_S / nom.gear_ratio
-        v = max(undriven_kmh * KMH_TO_M_S, g.min_speed_m_s) / self.radius
+        v = max(vehicle, g.min_speed_m_s) / self.radius
         if self._first:
             self.slow_force.value = force
             self._first = False
         slow = self.slow_force.update(force)
-        b_hat = nom.a3_bar * est.torque
-        a_hat = (-nom.a2_bar * w + nom.b2_bar * slow + nom.a1 * w * v
-                 - nom.b1 * slow * w / v)
         self.peak_memory = max(force, self.peak_memory * self.memory_decay)
         self.reference = max(g.reference_ratio * self.peak_memory, g.reference_min_n)
+        slip = (wheel - vehicle) / wheel if wheel > vehicle and wheel > g.min_speed_m_s else 0.0
+        self.slip = slip
+        unfiltered = est.unfiltered
+        if self.reaching:
+            # reaching: back below the knee, or the force has passed its maximum on the way
+            self.reach_peak = max(self.reach_peak, unfiltered)
+            drop = max(g.reach_exit_drop * self.reach_peak, g.reach_exit_drop_min_n)
+            if slip <= self.knee_slip or unfiltered < self.reach_peak - drop:
+                self.reaching = False
+                self._anchor_slip, self._anchor_force = slip, unfiltered
+                self.switch = PeriodicSwitchingOptimizer(1.0, 1.0, g.alpha_min_n, self.period_s,
+                                                         0.0)
+        elif (slip >= g.spin_slip if self.intervening else self._past_knee(slip, unfiltered)):
+            # past the knee (spinning up): reach back with the whole authority, then slide
+            self.intervening = self.reaching = True
+            self.reach_peak = unfiltered
+        if self.reaching:
+            u = nom.multiplier_min
+            self.surface = 0.0
+        elif self.intervening:
+            u = self._law(w, v, slow, force)
+            done = u >= 1.0 or slip < g.release_slip * self.knee_slip
+            if self.full_share.update(1.0 if done else 0.0) > g.release_share:
+                self._release()
+        else:
+            u = self._idle()
+            self.surface = 0.0
+        self.multiplier = u
+        est.applied(u, g.actuation_delay_s if delay_s is None else delay_s)
+        return u
+
+    def _idle(self) -> float:
+        """The multiplier while not intervening: full torque."""
+        return 1.0
+
+    def _coefficients(self, w: float, v: float, slow: float) -> tuple[float, float]:
+        """Â (52) and B̂ (53) of σ̇ = (A + B·u)/V (51) on the slow model (49)."""
+        nom = self.nominal
+        b_hat = nom.a3_bar * self.estimator.torque
+        a_hat = (-nom.a2_bar * w + nom.b2_bar * slow + nom.a1 * w * v
+                 - nom.b1 * slow * w / v)
+        return a_hat, b_hat
+
+    def _switching(self, force: float, a_hat: float) -> tuple[float, float]:
+        """Φ(s) and γ of the law (periodic switching on s = F̂ − g(t), ġ = Λ(e))."""
+        g = self.gains
         sw = self.switch
         sw.climb_rate = min(max(g.lam * (self.reference - force), 1e-9), g.climb_max)
         sw.set_alpha(max(g.alpha_ratio * self.peak_memory, g.alpha_min_n))
         phi = sw.switching(force)
         self.surface = force - sw.g
         gamma = g.beta * g.delta_a + (g.beta - 1.0) * abs(a_hat) + g.switching_gain
-        if b_hat > 1e-6:
-            u = (-a_hat + gamma * phi) / b_hat
-        else:
-            u = 1.0
-        if (u >= 1.0 and phi > 0.0) or (u <= nom.multiplier_min and phi < 0.0):
-            # anti-windup of ∫λe in (50): the multiplier is at its bound in the direction the
-            # switching asks for, so the target g(t) must not climb away from the force
+        return phi, gamma
+
+    def _anti_windup(self, u: float, phi: float) -> None:
+        if u >= 1.0 and phi > 0.0:
+            # anti-windup of ∫λe in (50): the multiplier is at full torque and the switching
+            # asks for more slip, so the target g(t) must not climb away from the force (at
+            # u_min it keeps climbing: s leaves the band that asks for less slip; a spin that
+            # u_min cannot stop is the reaching phase's business)
+            sw = self.switch
             sw.g -= sw.climb_rate * self.period_s
-        u = min(max(u, nom.multiplier_min), 1.0)
-        self.multiplier = u
-        est.applied(u)
-        return u
+
+    def _law(self, w: float, v: float, slow: float, force: float) -> float:
+        """(51)–(55): u = B̂⁻¹·[−Â + γ·Φ(s)], clipped to [u_min, 1]."""
+        a_hat, b_hat = self._coefficients(w, v, slow)
+        phi, gamma = self._switching(force, a_hat)
+        u = (-a_hat + gamma * phi) / b_hat if b_hat > 1e-6 else 1.0
+        self._anti_windup(u, phi)
+        return min(max(u, self.nominal.multiplier_min), 1.0)
 
 
 @dataclass(frozen=True)
@@ -349,7 +533,7 @@ class DofsacController:
         return min(max(u, self.nominal.multiplier_min), 1.0)
 
     def step(self, engine_rpm: float, throttle_deg: float, driven_kmh: float,
-             undriven_kmh: float) -> float:
+             undriven_kmh: float, delay_s: float | None = None) -> float:
         u = self.law(self.rate.update(engine_rpm))
         self.multiplier = u
         return u
@@ -357,20 +541,68 @@ class DofsacController:
 
 @dataclass(frozen=True)
 class OptimalDofsacGains:
-    """§3.3: the DOFSAC threshold ρ moved by the periodic-switching optimizer."""
+    """§3.3: the DOFSAC threshold ρ set by the §3.2 sliding-mode law on the loop (56)."""
 
-    rate_limit: float = 10000.0
-    """M: |ρ̇|, rpm/s per second."""
-    climb_rate: float = 500.0
-    """ġ, N/s."""
-    alpha_n: float = 300.0
-    threshold_min: float = 0.0
+    switching_gain: float = 4.0
+    """M of the law, rad/s² of wheel acceleration (as :attr:`TractionSmcGains.switching_gain`)."""
+    lam: float = 1.0
+    """λ of Λ(e) (as :attr:`TractionSmcGains.lam`)."""
+    threshold_min: float = -2000.0
+    """ρ may go below 0 (a cut without engine acceleration: at u = 1 + K·ρ ≤ u_min the whole
+    authority)."""
     threshold_max: float = 4000.0
     force_tau_s: float = 0.04
+    """Output filter of the force estimate (:class:`WheelForceEstimator`)."""
+    actuation_delay_s: float = 0.0
+    """Sample to actuation when the caller does not say (see :class:`TractionSmcGains`)."""
+
+
+class _ThresholdLaw(TractionSlidingModeController):
+    """(56): the §3.2 law with the DOFSAC in the loop, its output the set point ρ̃ = 1 + K·ρ.
+
+    With u = ρ̃ − K·ṅ_f and ṅ_f ≈ c·ẇ (c = K_g·60/2π rpm/s per rad/s²), the slow wheel
+    equation (49) becomes ẇ = (−ā2·w + b̄2·F_d + ā3·T_e·ρ̃)/D, D = 1 + ā3·T_e·K·c: the
+    coefficients â2, b̂2, â3 of (56) are ā2/D, b̄2/D, ā3/D, and the law
+    ρ̃ = B̂⁻¹·[−Â + γ·Φ(s)] follows. While not intervening ρ is the fixed threshold.
+    """
+
+    def __init__(self, dofsac: DofsacController, nominal: TractionNominal, period_s: float,
+                 gains: TractionSmcGains, torque_map: TorqueMap, rho_min: float,
+                 rho_max: float) -> None:
+        self.dofsac = dofsac
+        self.rho_min, self.rho_max = rho_min, rho_max
+        self.rate_per_accel = nominal.gear_ratio * 60.0 / (2.0 * math.pi)
+        super().__init__(nominal, period_s, gains, torque_map)
+
+    def _idle(self) -> float:
+        dofsac = self.dofsac
+        dofsac.threshold = dofsac.gains.threshold_rpm_s
+        return dofsac.law(dofsac.rate.value)
+
+    def _law(self, w: float, v: float, slow: float, force: float) -> float:
+        nom = self.nominal
+        dofsac = self.dofsac
+        k = dofsac.gains.gain
+        b = nom.a3_bar * self.estimator.torque
+        d = 1.0 + b * k * self.rate_per_accel
+        b_hat = b / d
+        a_hat = ((-nom.a2_bar * w + nom.b2_bar * slow) / d + nom.a1 * w * v
+                 - nom.b1 * slow * w / v)
+        phi, gamma = self._switching(force, a_hat)
+        set_point = (-a_hat + gamma * phi) / b_hat if b_hat > 1e-6 else 1.0
+        dofsac.threshold = min(max((set_point - 1.0) / k, self.rho_min), self.rho_max)
+        u = dofsac.law(dofsac.rate.value)
+        self._anti_windup(u, phi)
+        return u
 
 
 class OptimalDofsacController(DofsacController):
-    """Optimal DOFSAC (§3.3): the threshold maximizes the estimated tire force."""
+    """Optimal DOFSAC (§3.3): the threshold set by a sliding-mode law that maximizes the
+    estimated tire force (56), with no sensor beyond the SMC's.
+
+    The same supervision as :class:`TractionSlidingModeController` (the fixed threshold
+    until the tire passes its knee, a reaching phase at u_min, then the law on ρ).
+    """
 
     def __init__(self, nominal: TractionNominal | None = None, period_s: float = 0.01,
                  gains: DofsacGains | None = None, optimizer: OptimalDofsacGains | None = None,
@@ -383,22 +615,24 @@ class OptimalDofsacController(DofsacController):
     def reset(self) -> None:
         super().reset()
         o = self.optimizer_gains
-        self.estimator = WheelForceEstimator(self.nominal, self.torque_map, self.period_s,
-                                             o.force_tau_s)
-        x0 = min(max(self.gains.threshold_rpm_s, o.threshold_min), o.threshold_max)
-        self.optimizer = PeriodicSwitchingOptimizer(o.rate_limit, o.climb_rate, o.alpha_n,
-                                                    self.period_s, x0, o.threshold_min,
-                                                    o.threshold_max)
+        outer = replace(TractionSmcGains(), switching_gain=o.switching_gain, lam=o.lam,
+                        force_tau_s=o.force_tau_s, actuation_delay_s=o.actuation_delay_s)
+        self.outer = _ThresholdLaw(self, self.nominal, self.period_s, outer, self.torque_map,
+                                   o.threshold_min, o.threshold_max)
+
+    @property
+    def estimator(self) -> WheelForceEstimator:
+        return self.outer.estimator
 
     @property
     def force_estimate(self) -> float:
-        return self.estimator.force
+        return self.outer.estimator.force
 
     def step(self, engine_rpm: float, throttle_deg: float, driven_kmh: float,
-             undriven_kmh: float) -> float:
-        force = self.estimator.update(engine_rpm, throttle_deg, undriven_kmh * KMH_TO_M_S)
-        self.threshold = self.optimizer.step(force)
-        u = self.law(self.rate.update(engine_rpm))
+             undriven_kmh: float, delay_s: float | None = None) -> float:
+        self.rate.update(engine_rpm)
+        u = self.outer.step(engine_rpm, throttle_deg, driven_kmh, undriven_kmh, delay_s)
+        if self.outer.reaching:
+            self.threshold = self.optimizer_gains.threshold_min
         self.multiplier = u
-        self.estimator.applied(u)
         return u

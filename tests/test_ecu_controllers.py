@@ -122,6 +122,26 @@ def test_etc_tracks_a_sine_across_limp_home() -> None:
     assert rms < 0.15
 
 
+def test_etc_ramp_end_overshoot_is_one_frame() -> None:
+    """A 130°/s ramp in 10 ms setpoint frames: the reference keeps the ramp's rate for one
+    frame after the last change, so the plate passes the target by about one frame's move
+    (1.3°), not by the 30 ms a fixed hold would add (3.9°)."""
+    ctl = EtcSlidingModeController()
+    rate, start, ramp_s = 130.0, 20.0, 0.23  # the ramp ends on a frame: its last step is whole
+    end = start + rate * ramp_s
+
+    def ref(t: float) -> float:
+        frame = math.floor(t / 0.01) * 0.01
+        return start + rate * min(max(frame - 0.1, 0.0), ramp_s)
+
+    run = run_etc(ctl.step, ref, 0.6, start_deg=start, sensors=replace(PLANT_NOISE))
+    after = run.t > 0.1 + ramp_s
+    overshoot = float(np.max(run.angle_true_deg[after])) - end
+    assert overshoot < 2.2  # the old 30 ms hold: 4.2
+    hold = run.t > 0.1 + ramp_s + 0.1
+    assert float(np.max(np.abs(run.angle_true_deg[hold] - end))) < 0.15
+
+
 @pytest.mark.parametrize("period", [0.5e-3, 2e-3])
 def test_etc_other_periods(period: float) -> None:
     timing = EtcTiming(period, min(0.5e-3, period / 3), min(0.25e-3, period / 3))
@@ -239,6 +259,48 @@ def test_traction_force_estimate_tracks_truth() -> None:
     after = run["t"] >= 0.5
     err = run["force_est"][after] - run["force"][after]
     assert float(np.sqrt(np.mean(err**2))) < 0.06 * float(np.mean(run["peak"]))
+
+
+def test_traction_smc_does_not_cut_a_torque_limited_launch() -> None:
+    """Dry, an engine that cannot reach the peak: the tire stays on the stable side of its
+    curve, so the SMC leaves u = 1 (no needless cut) and the force equals no control's."""
+    throttle = throttle_for(0.7, "dry")
+    ctl = TractionSlidingModeController(NOMINAL, torque_map=ECU_MAP)
+    run = run_traction(ctl.step, lambda t: "dry", lambda t: throttle, 2.0, physics=TRACTION)
+    none = run_traction(NoControl().step, lambda t: "dry", lambda t: throttle, 2.0,
+                        physics=TRACTION)
+    after = run["t"] >= 1.0
+    assert float(np.mean(run["u"][after])) >= 0.98
+    assert float(np.mean(run["force"][after])) >= 0.99 * float(np.mean(none["force"][after]))
+
+
+def test_traction_force_estimate_follows_a_surface_jump() -> None:
+    """wet → ice → dry: 0.1 s after each change the estimate is within a small share of the
+    new surface's peak (the shaft-torque part follows at once; the offsets are held)."""
+    ctl = TractionSlidingModeController(NOMINAL, torque_map=ECU_MAP)
+    _, run = mean_force_ratio(ctl, "wet_ice_dry")
+    for start, end in ((1.6, 2.5), (2.6, 4.0)):
+        sel = (run["t"] >= start) & (run["t"] < end)
+        err = (run["force_est"][sel] - run["force"][sel]) / run["peak"][sel]
+        assert float(np.sqrt(np.mean(err**2))) < 0.15, (start, end)
+
+
+def test_optimal_dofsac_moves_its_threshold_on_snow() -> None:
+    """§3.3 (56): on snow the force-maximizing threshold is far below the dry-tuned one."""
+    ctl = OptimalDofsacController(NOMINAL, torque_map=ECU_MAP)
+    thresholds = []
+    orig = ctl.step
+
+    def step(*args: float) -> float:
+        u = orig(*args)
+        thresholds.append(ctl.threshold)
+        return u
+
+    ctl.step = step  # type: ignore[method-assign]
+    optimal, _ = mean_force_ratio(ctl, "snow")
+    fixed, _ = mean_force_ratio(DofsacController(NOMINAL), "snow")
+    assert min(thresholds[100:]) < DofsacController(NOMINAL).gains.threshold_rpm_s - 1000.0
+    assert optimal > fixed + 0.02
 
 
 @pytest.mark.parametrize("scenario", list(SCENARIOS))

@@ -212,7 +212,7 @@ def test_make_ecu_node_params(network: Network) -> None:
     assert node.controller.gains.c1 == 120.0  # type: ignore[union-attr]
     assert node.nominal.mu == 3000.0
     traction = make_ecu_node("traction", "optimal-dofsac", network=network,
-                             params={"gear_ratio": 7.0, "rate_limit": 5000.0})
+                             params={"gear_ratio": 7.0, "switching_gain": 5.0})
     assert traction.nominal.gear_ratio == 7.0  # type: ignore[attr-defined]
     with pytest.raises(UserError, match="unknown --param bogus"):
         make_ecu_node("pta", "smc", network=network, params={"bogus": 1.0})

@@ -240,6 +240,7 @@ def judge_tracking(log_path: Path, config: RunConfig) -> tuple[list[Verdict], di
     truth = log["Plant_TruthThrottle"]
     if truth.t.size:
         side = np.sign(truth["PlateAngle"] - LIMP_HOME_DEG)
+        side = side[side != 0]  # a sample exactly at limp-home is on neither side
         crossings = int(np.sum(side[1:] * side[:-1] < 0))
     verdicts = [
         Verdict("tracking error RMS", rms(err), "<=", TRACK_RMS_LIMIT_DEG + extra, "deg"),

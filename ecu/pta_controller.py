@@ -75,7 +75,6 @@ class PtaSlidingModeController:
         self.gains = gains or PtaSmcGains()
         g = self.gains
         self.k = g.k if g.k is not None else 2.0 * self.nominal.vacuum_zeta * self.nominal.vacuum_wn
-        self.filter = pta_kalman_filter(self.nominal, period_s)
         self.reset()
 
     def reset(self) -> None:

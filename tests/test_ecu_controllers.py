@@ -296,7 +296,7 @@ def test_optimal_dofsac_moves_its_threshold_on_snow() -> None:
         thresholds.append(ctl.threshold)
         return u
 
-    ctl.step = step  # type: ignore[method-assign]
+    ctl.step = step  # type: ignore[method-assign,assignment]
     optimal, _ = mean_force_ratio(ctl, "snow")
     fixed, _ = mean_force_ratio(DofsacController(NOMINAL), "snow")
     assert min(thresholds[100:]) < DofsacController(NOMINAL).gains.threshold_rpm_s - 1000.0

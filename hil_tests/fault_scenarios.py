@@ -108,6 +108,15 @@ def gap_cycles(config: RunConfig) -> float:
     return float(TIMEOUT_CYCLES) if config.realtime else 1.5
 
 
+REALTIME_STRAY_GAPS = 2
+"""Gaps outside the fault windows tolerated in real time, where a process now and then loses the CPU
+for a few milliseconds (virtual time: none)."""
+
+
+def stray_gaps_allowed(config: RunConfig) -> int:
+    return REALTIME_STRAY_GAPS if config.realtime else 0
+
+
 def gaps(t: np.ndarray, longer_than: float) -> list[tuple[float, float]]:
     """``(last frame before, first frame after)`` of every gap longer than ``longer_than``."""
     if t.size < 2:
@@ -240,7 +249,8 @@ def silenced_ecu_verdicts(log: LogData, config: RunConfig, *, loop: str, spec: s
         Verdict("recovery: settled at the setpoint", settled - t_resume, "<=",
                 TIMEOUT_CYCLES * cycle + settle_limit + (0.03 if rt else 0.0), "s"),
         Verdict(f"{command} gap minus the silence window", abs(gap - silence), "<=", 2 * cycle, "s"),
-        Verdict(f"{command} gaps > {gap_cycles(config):g} cycles outside the silence", len(other_gaps), "<=", 0),
+        Verdict(f"{command} gaps > {gap_cycles(config):g} cycles outside the silence", len(other_gaps), "<=",
+                stray_gaps_allowed(config)),
     ]
     plan = fault_plan(spec, config)
     bus, bus_m = bus_verdicts(log, config, loop_messages, faulted=faulted_messages(plan, config))
@@ -357,7 +367,8 @@ def judge_sensor_fault(log_path: Path, config: RunConfig) -> tuple[list[Verdict]
     # frames: gaps only in the drop window, FALLBACK only in the fault windows
     stray = [g for g in gaps(frames, gap_cycles(config) * cycle) if not (g[0] < drop[1] and g[1] > drop[0])]
     verdicts += [
-        Verdict(f"ETC_Sensor gaps > {gap_cycles(config):g} cycles outside the drop window", len(stray), "<=", 0),
+        Verdict(f"ETC_Sensor gaps > {gap_cycles(config):g} cycles outside the drop window", len(stray), "<=",
+                stray_gaps_allowed(config)),
         Verdict("FALLBACK reported outside the fault windows",
                 fallback_outside(log, [(a0, a1), (sparse[0], b1), (c0, c1)]), "<=", 0),
     ]

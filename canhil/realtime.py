@@ -16,6 +16,7 @@ import ctypes.util
 import heapq
 import os
 import random
+import select
 import signal
 import time
 from array import array
@@ -54,8 +55,61 @@ def reduce_timer_slack(ns: int = 1000) -> bool:
 
 
 @dataclass
+class TimerProbe:
+    """How late this machine wakes a process from a timed wait, in microseconds."""
+
+    samples: int
+    wait_us: float
+    p50_us: float
+    p99_us: float
+    max_us: float
+    priority: int | None
+
+    def as_dict(self) -> dict[str, float | int | None]:
+        return dict(self.__dict__)
+
+
+def timer_overshoot_us(samples: int = 600, wait_us: float = 500.0, priority: int | None = None) -> TimerProbe:
+    """Measure how late timed waits (``select``, as the runtime's) return on this machine.
+
+    Runs ``samples`` waits of ``wait_us`` (about 0.3 s by default), under
+    ``SCHED_FIFO`` ``priority`` when given and granted (the scheduler is
+    restored afterwards). On a virtual machine whose host steals CPU the p99
+    can exceed a millisecond even when idle: 1 ms deadlines cannot be held.
+    """
+    old = os.sched_getscheduler(0), os.sched_getparam(0)
+    if priority is not None:
+        set_realtime_priority(priority)
+    reduce_timer_slack()
+    late = np.empty(samples)
+    try:
+        for k in range(samples):
+            t0 = time.monotonic_ns()
+            select.select([], [], [], wait_us * 1e-6)
+            late[k] = (time.monotonic_ns() - t0) / 1000.0 - wait_us
+    finally:
+        if priority is not None:
+            try:
+                os.sched_setscheduler(0, old[0], old[1])
+            except OSError:
+                pass
+    p50, p99 = np.percentile(late, [50, 99])
+    return TimerProbe(samples, wait_us, float(p50), float(p99), float(late.max()), priority)
+
+
+def auto_time_scale(period_s: float, probe: TimerProbe, budget: float = 0.25,
+                    choices: Sequence[int] = (1, 2, 4, 8, 16)) -> int:
+    """The smallest slow-motion factor at which the probe's p99 wake-up delay stays within
+    ``budget`` of the fastest task period ``period_s`` (in the nodes' time)."""
+    for k in choices:
+        if probe.p99_us * 1e-6 / k <= budget * period_s:
+            return k
+    return choices[-1]
+
+
+@dataclass
 class LatenessSummary:
-    """Lateness of a task's activations, in microseconds."""
+    """Lateness of a task's activations, in microseconds of the nodes' time (wall / time scale)."""
 
     task: str
     count: int
@@ -98,12 +152,26 @@ class RealtimeRuntime:
         Send-side faults of this process's nodes (silence, drop, corrupt,
         delay; see :class:`canhil.faults.SendFaults`) and their seed. Bus-level
         faults (error frames, babble, bus-off) need the simulated bus.
+    time_scale
+        Wall-clock seconds per second of the nodes' time (1: real time). Above 1
+        the run is slow motion, like CANoe's animation factor: every period,
+        timeout and delay stretches by this factor on the wall clock, the nodes
+        and the log see unscaled time. For a machine that cannot hold 1 ms
+        deadlines (see :func:`timer_overshoot_us`).
+
+    Received frames are logged at the bus's receive timestamp (the kernel's,
+    on ``socketcan`` and ``udp_multicast``) when it has one, as ``candump``
+    does, so a late wake-up of the logging process does not move them.
     """
 
     def __init__(
         self, nodes: Sequence[Node], bus: can.BusABC, *, log: str | Path | None = None,
         spin_us: float = 0.0, priority: int | None = None, faults: FaultPlan | None = None, seed: int = 0,
+        time_scale: float = 1.0,
     ) -> None:
+        if not time_scale > 0:
+            raise ValueError(f"time_scale must be positive, got {time_scale}")
+        self.time_scale = float(time_scale)
         plan = faults or FaultPlan()
         self.send_faults = SendFaults(plan, random.Random(seed)) if plan.send_side() else None
         self._delayed: list[tuple[int, int, Frame]] = []
@@ -121,6 +189,7 @@ class RealtimeRuntime:
         self._stop = False
         self.t0_ns = 0
         self.wall0 = 0.0
+        self._t_logged = 0
         self.tx_errors = 0
         self.rx_frames = 0
         self.tx_frames = 0
@@ -130,7 +199,10 @@ class RealtimeRuntime:
             node.attach(_Port(self, node))
 
     def now_ns(self) -> int:
-        return time.monotonic_ns() - self.t0_ns
+        """The nodes' time: wall-clock nanoseconds since time zero, divided by ``time_scale``."""
+        if self.time_scale == 1.0:
+            return time.monotonic_ns() - self.t0_ns
+        return int((time.monotonic_ns() - self.t0_ns) / self.time_scale)
 
     def stop(self, *_: object) -> None:
         """Ask the loop to end (safe from a signal handler)."""
@@ -159,6 +231,7 @@ class RealtimeRuntime:
             self.tx_errors += 1
             return
         if self.log is not None:
+            self._t_logged = t
             self.log.write_message(msg)
 
     def _receive(self, msg: can.Message) -> None:
@@ -170,7 +243,12 @@ class RealtimeRuntime:
         frame = Frame(msg.arbitration_id, bytes(msg.data), msg.is_extended_id,
                       msg.is_remote_frame, msg.is_error_frame, "")
         if self.log is not None:
-            self.log.write_message(_to_message(self.wall0 + t * 1e-9, frame))
+            # the receive timestamp, when the bus gives a plausible one (not before the last
+            # logged frame, not after now), else the time the frame was read
+            t_rx = (msg.timestamp - self.wall0) * 1e9 / self.time_scale
+            t_log = int(t_rx) if self._t_logged <= t_rx <= t else t
+            self._t_logged = t_log
+            self.log.write_message(_to_message(self.wall0 + t_log * 1e-9, frame))
         for node in self.nodes:
             node.deliver(t, frame)
 
@@ -203,6 +281,7 @@ class RealtimeRuntime:
             node.start(0)
         recv = self.bus.recv
         spin = self.spin_ns
+        scale = self.time_scale
         try:
             while not self._stop:
                 now = self.now_ns()
@@ -236,10 +315,10 @@ class RealtimeRuntime:
                     wait = min(wait, delayed[0][0] - now)
                 if end_ns is not None:
                     wait = min(wait, end_ns - now)
-                if spin and wait <= spin:
+                if spin and wait * scale <= spin:
                     msg = recv(0.0)
                 else:
-                    msg = recv(max(wait - spin, 0) * 1e-9)
+                    msg = recv(max(wait * scale - spin, 0) * 1e-9)
                 while msg is not None:
                     self._receive(msg)
                     msg = recv(0.0)
@@ -247,7 +326,7 @@ class RealtimeRuntime:
             if handle_signals:
                 signal.signal(signal.SIGINT, old_int)
                 signal.signal(signal.SIGTERM, old_term)
-            self.wall_s = self.now_ns() * 1e-9
+            self.wall_s = (time.monotonic_ns() - self.t0_ns) * 1e-9
             self.cpu_s = time.process_time() - cpu0
             for node in self.nodes:
                 node.stop(self.now_ns())

@@ -31,6 +31,9 @@ def verdict_table(groups: Sequence[Sequence[RunResult]]) -> str:
     for results in groups:
         main, baselines = results[0], results[1:]
         verdict = "PASS" if main.passed else "FAIL"
+        scale = main.metrics.get("time_scale", 1.0)
+        if scale != 1.0:
+            verdict += f" (x{scale:g} slow)"
         base = " | ".join(_baseline_numbers(main, b) for b in baselines) or "-"
         rows.append((main.scenario, verdict, main.controller, _key_numbers(main), base))
     widths = [max(len(r[i]) for r in rows) for i in range(4)]

@@ -24,6 +24,7 @@ from typing import Any
 
 from canhil.buses import resolve
 from canhil.errors import CanhilError, UserError
+from canhil.realtime import TimerProbe, auto_time_scale, timer_overshoot_us
 from canhil.scenario import RunConfig, RunResult, Scenario, Verdict
 
 ROLES = ("PLANT", "ECU", "TESTER")
@@ -66,6 +67,19 @@ def _start_together(procs: list[tuple[str, subprocess.Popen[str]]]) -> None:
         proc.stdin.flush()  # communicate() closes it
 
 
+def fastest_period_s(scenario: Scenario, config: RunConfig) -> float:
+    """The shortest task period among the scenario's nodes."""
+    periods = [task.period_ns for node in scenario.build(config) for task in node.tasks]
+    return min(periods) * 1e-9 if periods else 1.0
+
+
+def choose_time_scale(scenario: Scenario, config: RunConfig, priority: int | None) -> tuple[int, TimerProbe]:
+    """``--time-scale auto``: probe this machine's timer, slow the run until the p99 wake-up delay is within
+    a quarter of the fastest period (:func:`canhil.realtime.auto_time_scale`)."""
+    probe = timer_overshoot_us(priority=priority)
+    return auto_time_scale(fastest_period_s(scenario, config), probe), probe
+
+
 def _role_of(node_name: str) -> str:
     return node_name if node_name in ("PLANT", "ECU") else "TESTER"
 
@@ -73,7 +87,7 @@ def _role_of(node_name: str) -> str:
 def run_realtime(
     scenario: Scenario, config: RunConfig, out_dir: Path, *, interface: str | None, channel: str | None,
     bitrate: int | None = None, faults: str = "", params: Sequence[str] = (), priority: int | None = None,
-    bus_options: Sequence[str] = (),
+    bus_options: Sequence[str] = (), time_scale: float = 1.0,
 ) -> tuple[RunResult, dict[str, Any]]:
     """Run ``scenario`` in real time; returns the judged result and the timing report.
 
@@ -82,6 +96,11 @@ def run_realtime(
     of its own (:func:`private_port`): Linux delivers a multicast datagram to
     every socket bound to its port, whatever group it joined, so two runs on one
     host would otherwise see each other's frames.
+
+    ``time_scale`` above 1 runs in slow motion (see
+    :class:`canhil.realtime.RealtimeRuntime`): the wall clock takes
+    ``time_scale`` seconds per scenario second; the log and the verdicts are in
+    scenario time, the timing report says the factor.
     """
     interface, channel = resolve(interface, channel)
     if interface == "udp_multicast" and not any(o.partition("=")[0].strip() == "port" for o in bus_options):
@@ -105,6 +124,8 @@ def run_realtime(
             cmd += ["--bus-option", option]
         if priority is not None:
             cmd += ["--rt-priority", str(priority)]
+        if time_scale != 1.0:
+            cmd += ["--time-scale", repr(float(time_scale))]
         if role == "TESTER":
             cmd += ["--log", str(log_path)]
         procs.append((role, subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -113,7 +134,7 @@ def run_realtime(
     errors = []
     for role, proc in procs:
         try:
-            _, err = proc.communicate(timeout=START_DELAY_S + scenario.duration_s + 60)
+            _, err = proc.communicate(timeout=START_DELAY_S + scenario.duration_s * time_scale + 60)
         except subprocess.TimeoutExpired:
             proc.kill()
             _, err = proc.communicate()
@@ -128,16 +149,17 @@ def run_realtime(
         timing[role] = json.loads((out_dir / f"realtime-{role.lower()}.json").read_text())
     config.realtime = True
     verdicts, metrics = scenario.judge(log_path, config)
-    late = max(float(rep.get("late_start_s", 0.0)) for rep in timing.values())
+    late = max(float(rep.get("late_start_s", 0.0)) for rep in timing.values()) / time_scale
     verdicts.append(Verdict("real-time processes' late start (worst)", late, "<=", LATE_START_LIMIT_S, "s"))
     for role, rep in timing.items():
         for task in rep["lateness"]:
             metrics[f"lateness_p99_us[{task['task']}]"] = task["p99_us"]
             metrics[f"lateness_max_us[{task['task']}]"] = task["max_us"]
         metrics[f"cpu_pct[{role}]"] = 100 * rep["cpu_s"] / max(rep["wall_s"], 1e-9)
+    metrics["time_scale"] = time_scale
     plots = scenario.plot(log_path, config, out_dir) if scenario.plot is not None else []
     result = RunResult(scenario.name, config.controller or scenario.controllers[0], verdicts, metrics, log_path,
-                       scenario.duration_s, scenario.duration_s, plots)
+                       scenario.duration_s, scenario.duration_s * time_scale, plots)
     return result, timing
 
 
@@ -159,6 +181,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--log", type=Path, default=None)
     parser.add_argument("--report", type=Path, required=True)
     parser.add_argument("--rt-priority", type=int, default=None)
+    parser.add_argument("--time-scale", type=float, default=1.0)
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
     try:
@@ -168,7 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         plan = parse_faults(scenario.faults, config.net()).extend(parse_faults(args.faults, config.net()))
         nodes = [n for n in scenario.build(config) if _role_of(n.name) == args.role]
         runtime = RealtimeRuntime(nodes, bus_from_args(args), log=args.log, faults=plan, seed=args.seed,
-                                  priority=args.rt_priority)
+                                  priority=args.rt_priority, time_scale=args.time_scale)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -186,7 +209,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         runtime.run(scenario.duration_s, start_at=args.start_at)
     finally:
         runtime.close()
-    report = {"role": args.role, "late_start_s": late_start, "cpu_s": runtime.cpu_s, "wall_s": runtime.wall_s,
+    report = {"role": args.role, "time_scale": args.time_scale,
+              "late_start_s": late_start, "cpu_s": runtime.cpu_s, "wall_s": runtime.wall_s,
               "tx_frames": runtime.tx_frames, "rx_frames": runtime.rx_frames, "tx_errors": runtime.tx_errors,
               "lateness": [s.as_dict() for s in runtime.lateness()], "warnings": runtime.warnings}
     args.report.write_text(json.dumps(report, indent=1))

@@ -30,15 +30,22 @@ def test_scenario_realtime(name: str, tmp_path: Path) -> None:
     The processes ask for SCHED_FIFO priority 50 (granted to root or with
     CAP_SYS_NICE, otherwise they run at normal priority and say so in their
     reports): a 1 ms loop on a machine whose other core is busy needs it.
+    The time scale is ``auto``: on a machine whose timer wakes a process more
+    than a quarter period late at p99 (a virtual machine whose host steals CPU:
+    1.2 ms measured on the 2-core CI machine), the run goes in slow motion until
+    it can hold the fastest period; the failure message says the factor.
     """
     import os
 
-    from canhil.rtrun import run_realtime
+    from canhil.rtrun import choose_time_scale, run_realtime
 
     scenario = SCENARIOS[name]
+    config = RunConfig(controller=scenario.controllers[0])
+    scale, probe = choose_time_scale(scenario, config, REALTIME_PRIORITY)
     group = f"239.74.{180 + os.getpid() % 40}.{os.getpid() % 200 + 20}"
     port = 43200 + os.getpid() % 20000  # its own port: other udp_multicast runs on the host stay out
-    result, _ = run_realtime(scenario, RunConfig(controller=scenario.controllers[0]), tmp_path,
+    result, _ = run_realtime(scenario, config, tmp_path,
                              interface="udp_multicast", channel=group, bus_options=[f"port={port}"],
-                             priority=REALTIME_PRIORITY)
-    assert result.passed, verdict_table([[result]]) + "\n" + failures([[result]])
+                             priority=REALTIME_PRIORITY, time_scale=scale)
+    assert result.passed, (f"time scale {scale} (timer p99 {probe.p99_us:.0f} us late)\n"
+                           + verdict_table([[result]]) + "\n" + failures([[result]]))

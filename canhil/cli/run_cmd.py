@@ -12,7 +12,7 @@ from canhil.cli.common import add_bus_arguments, parse_params
 from canhil.errors import UserError
 from canhil.faults import parse_faults
 from canhil.report import failures, verdict_table, write_index, write_json, write_junit
-from canhil.rtrun import run_realtime
+from canhil.rtrun import choose_time_scale, run_realtime
 from canhil.scenario import RunConfig, RunResult, select
 from canhil.sweep import cases, parse_sweep, run_dask, run_local, table, timed, write_csv
 
@@ -32,6 +32,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_bus_arguments(p)
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="with --realtime: SCHED_FIFO priority of the three processes")
+    p.add_argument("--time-scale", type=_time_scale, default=1.0, metavar="K|auto",
+                   help="with --realtime: slow motion, K wall-clock seconds per scenario second (default 1); "
+                        "'auto' probes this machine's timer and slows down until the fastest period is held")
     sweep = p.add_argument_group("sweeps (robustness campaigns)")
     sweep.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
                        help="vary a parameter (or seed, controller, drop_rate, faults); repeat for a grid; "
@@ -40,6 +43,18 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     sweep.add_argument("--dask", default=None, metavar="ADDRESS",
                        help="submit the cases to this Dask distributed scheduler instead")
     p.set_defaults(func=run)
+
+
+def _time_scale(text: str) -> float | str:
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1 or 'auto', got {text!r}") from None
+    if not value >= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1 or 'auto', got {text!r}")
+    return value
 
 
 def run_sweep(args: argparse.Namespace) -> int:
@@ -81,13 +96,18 @@ def run(args: argparse.Namespace) -> int:
         out = args.out / scenario.name
         if args.realtime:
             results: list[RunResult] = []
+            scale = args.time_scale
+            if scale == "auto":
+                scale, probe = choose_time_scale(scenario, config, args.rt_priority)
+                print(f"{scenario.name}: timer p99 {probe.p99_us:.0f} us late -> time scale {scale}",
+                      file=sys.stderr)
             for k, controller in enumerate(controllers):
                 sub = out if k == 0 else scenario.baseline_dir(out, controller)
                 result, _ = run_realtime(scenario, replace(config, controller=controller), sub,
                                          interface=args.interface, channel=args.channel,
                                          bitrate=args.bitrate if args.bitrate != 500_000 else None,
                                          faults=args.faults, params=args.param, priority=args.rt_priority,
-                                         bus_options=args.bus_option)
+                                         bus_options=args.bus_option, time_scale=float(scale))
                 results.append(result)
             scenario.finish(results, config)
         else:

@@ -80,6 +80,55 @@ def choose_time_scale(scenario: Scenario, config: RunConfig, priority: int | Non
     return auto_time_scale(fastest_period_s(scenario, config), probe), probe
 
 
+KEEP_UP_SKIPPED = 0.02
+"""A run kept up when no task skipped more than this share of its activations ..."""
+KEEP_UP_LATENESS = 0.5
+"""... and no task's p99 lateness exceeded this share of its period."""
+MAX_TIME_SCALE = 32
+
+
+def kept_up(timing: dict[str, Any], periods_ns: dict[str, int]) -> tuple[bool, str]:
+    """Whether every process held its schedule, and the worst task (for the report)."""
+    worst, what = 0.0, "none"
+    for role, report in timing.items():
+        for task in report["lateness"]:
+            total = task["count"] + task["overruns"]
+            skipped = task["overruns"] / max(total, 1)
+            late = task["p99_us"] * 1e3 / periods_ns.get(task["task"], 1 << 62)
+            score = max(skipped / KEEP_UP_SKIPPED, late / KEEP_UP_LATENESS)
+            if score >= worst:
+                worst = score
+                what = (f"{role} {task['task']}: {task['overruns']} of {total} activations skipped, "
+                        f"p99 lateness {task['p99_us']:.0f} us")
+    return worst <= 1.0, what
+
+
+def run_realtime_auto(
+    scenario: Scenario, config: RunConfig, out_dir: Path, *, priority: int | None = None, **kwargs: Any,
+) -> tuple[RunResult, dict[str, Any], list[str]]:
+    """:func:`run_realtime` at ``--time-scale auto``: the factor of :func:`choose_time_scale`, doubled
+    (up to :data:`MAX_TIME_SCALE`) while a run fails and its own timing reports say it did not keep up.
+
+    A run that passed is the result, and so is one that kept up and failed a verdict: only a
+    failure with the schedule not held is retried slower. Returns
+    the result, its timing report and one line per decision.
+    """
+    scale, probe = choose_time_scale(scenario, config, priority)
+    periods = {task.name: task.period_ns for node in scenario.build(config) for task in node.tasks}
+    notes = [f"timer p99 {probe.p99_us:.0f} us late: time scale {scale}"]
+    while True:
+        result, timing = run_realtime(scenario, config, out_dir, priority=priority, time_scale=scale, **kwargs)
+        ok, what = kept_up(timing, periods)
+        if result.passed or ok or scale >= MAX_TIME_SCALE:
+            verdict = "passed" if result.passed else "failed"
+            notes.append(f"x{scale}: {verdict}, {'kept up' if ok else 'did not keep up'} (worst: {what})")
+            break
+        notes.append(f"x{scale}: failed, did not keep up ({what}): time scale {scale * 2}")
+        scale *= 2
+    timing["time_scale_auto"] = notes
+    return result, timing, notes
+
+
 def _role_of(node_name: str) -> str:
     return node_name if node_name in ("PLANT", "ECU") else "TESTER"
 

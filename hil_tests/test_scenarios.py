@@ -33,19 +33,17 @@ def test_scenario_realtime(name: str, tmp_path: Path) -> None:
     The time scale is ``auto``: on a machine whose timer wakes a process more
     than a quarter period late at p99 (a virtual machine whose host steals CPU:
     1.2 ms measured on the 2-core CI machine), the run goes in slow motion until
-    it can hold the fastest period; the failure message says the factor.
+    it can hold the fastest period, and doubles it while the processes' own
+    timing reports say they did not keep up; the failure message says why.
     """
     import os
 
-    from canhil.rtrun import choose_time_scale, run_realtime
+    from canhil.rtrun import run_realtime_auto
 
     scenario = SCENARIOS[name]
     config = RunConfig(controller=scenario.controllers[0])
-    scale, probe = choose_time_scale(scenario, config, REALTIME_PRIORITY)
     group = f"239.74.{180 + os.getpid() % 40}.{os.getpid() % 200 + 20}"
     port = 43200 + os.getpid() % 20000  # its own port: other udp_multicast runs on the host stay out
-    result, _ = run_realtime(scenario, config, tmp_path,
-                             interface="udp_multicast", channel=group, bus_options=[f"port={port}"],
-                             priority=REALTIME_PRIORITY, time_scale=scale)
-    assert result.passed, (f"time scale {scale} (timer p99 {probe.p99_us:.0f} us late)\n"
-                           + verdict_table([[result]]) + "\n" + failures([[result]]))
+    result, _, notes = run_realtime_auto(scenario, config, tmp_path, interface="udp_multicast", channel=group,
+                                         bus_options=[f"port={port}"], priority=REALTIME_PRIORITY)
+    assert result.passed, "\n".join([*notes, verdict_table([[result]]), failures([[result]])])

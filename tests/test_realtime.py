@@ -132,3 +132,17 @@ def test_log_keeps_the_receive_timestamp_of_a_frame_read_late(network: Network, 
     # about 20 ms after time zero, when it was sent; the read came at 80 ms
     assert frames[0].timestamp == pytest.approx(sent[0], abs=0.005)
     assert frames[0].timestamp - runtime.wall0 < 0.05
+
+
+def test_kept_up_judges_skips_and_lateness() -> None:
+    from canhil.rtrun import kept_up
+
+    def timing(count: int, overruns: int, p99_us: float) -> dict[str, dict[str, object]]:
+        return {"ECU": {"lateness": [{"task": "ECU:etc_loop", "count": count, "overruns": overruns,
+                                      "p99_us": p99_us}]}}
+
+    periods = {"ECU:etc_loop": 1_000_000}
+    assert kept_up(timing(1000, 0, 100.0), periods)[0]
+    assert not kept_up(timing(970, 30, 100.0), periods)[0]  # 3 % skipped
+    ok, what = kept_up(timing(1000, 0, 700.0), periods)  # p99 70 % of the period late
+    assert not ok and "ECU:etc_loop" in what

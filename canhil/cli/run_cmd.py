@@ -12,7 +12,7 @@ from canhil.cli.common import add_bus_arguments, parse_params
 from canhil.errors import UserError
 from canhil.faults import parse_faults
 from canhil.report import failures, verdict_table, write_index, write_json, write_junit
-from canhil.rtrun import choose_time_scale, run_realtime
+from canhil.rtrun import run_realtime, run_realtime_auto
 from canhil.scenario import RunConfig, RunResult, select
 from canhil.sweep import cases, parse_sweep, run_dask, run_local, table, timed, write_csv
 
@@ -96,18 +96,20 @@ def run(args: argparse.Namespace) -> int:
         out = args.out / scenario.name
         if args.realtime:
             results: list[RunResult] = []
-            scale = args.time_scale
-            if scale == "auto":
-                scale, probe = choose_time_scale(scenario, config, args.rt_priority)
-                print(f"{scenario.name}: timer p99 {probe.p99_us:.0f} us late -> time scale {scale}",
-                      file=sys.stderr)
             for k, controller in enumerate(controllers):
                 sub = out if k == 0 else scenario.baseline_dir(out, controller)
-                result, _ = run_realtime(scenario, replace(config, controller=controller), sub,
-                                         interface=args.interface, channel=args.channel,
-                                         bitrate=args.bitrate if args.bitrate != 500_000 else None,
-                                         faults=args.faults, params=args.param, priority=args.rt_priority,
-                                         bus_options=args.bus_option, time_scale=float(scale))
+                options = dict(interface=args.interface, channel=args.channel,
+                               bitrate=args.bitrate if args.bitrate != 500_000 else None,
+                               faults=args.faults, params=args.param, priority=args.rt_priority,
+                               bus_options=args.bus_option)
+                if args.time_scale == "auto":
+                    result, _, notes = run_realtime_auto(scenario, replace(config, controller=controller), sub,
+                                                         **options)
+                    for note in notes:
+                        print(f"{scenario.name} ({controller}): {note}", file=sys.stderr)
+                else:
+                    result, _ = run_realtime(scenario, replace(config, controller=controller), sub,
+                                             time_scale=float(args.time_scale), **options)
                 results.append(result)
             scenario.finish(results, config)
         else:

@@ -24,7 +24,7 @@ from typing import Any
 
 from canhil.buses import resolve
 from canhil.errors import CanhilError, UserError
-from canhil.realtime import TimerProbe, auto_time_scale, timer_overshoot_us
+from canhil.realtime import auto_time_scale, timer_overshoot_us
 from canhil.scenario import RunConfig, RunResult, Scenario, Verdict
 
 ROLES = ("PLANT", "ECU", "TESTER")
@@ -67,24 +67,51 @@ def _start_together(procs: list[tuple[str, subprocess.Popen[str]]]) -> None:
         proc.stdin.flush()  # communicate() closes it
 
 
+KEEP_UP_SKIPPED = 0.02
+"""A run kept up when no task skipped more than this share of its activations ..."""
+KEEP_UP_LATENESS = 0.5
+"""... and no task's p99 lateness exceeded this share of its period."""
+MAX_TIME_SCALE = 32
+
+
 def fastest_period_s(scenario: Scenario, config: RunConfig) -> float:
     """The shortest task period among the scenario's nodes."""
     periods = [task.period_ns for node in scenario.build(config) for task in node.tasks]
     return min(periods) * 1e-9 if periods else 1.0
 
 
-def choose_time_scale(scenario: Scenario, config: RunConfig, priority: int | None) -> tuple[int, TimerProbe]:
-    """``--time-scale auto``: probe this machine's timer, slow the run until the p99 wake-up delay is within
-    a quarter of the fastest period (:func:`canhil.realtime.auto_time_scale`)."""
+CPU_HEADROOM = 4.0
+"""Real buses cost more per frame than the simulated one (a system call per frame sent and per frame
+received in every process): the slow-motion factor starts at this multiple of the virtual-time load."""
+
+
+def virtual_load(scenario: Scenario, config: RunConfig, sim_s: float = 0.2, warm_up_s: float = 0.05) -> float:
+    """Wall seconds per simulated second of all the scenario's nodes in one process, in virtual time
+    (``sim_s`` of the scenario after ``warm_up_s``, which pays the start-up designs and caches):
+    what the three processes must do together in real time."""
+    from canhil.virtual import VirtualRuntime
+
+    nodes = scenario.build(config)
+    warm_up_s = min(warm_up_s, scenario.duration_s / 2)
+    sim_s = min(sim_s, scenario.duration_s - warm_up_s)
+    with VirtualRuntime(nodes, bitrate=config.bitrate, seed=config.seed) as runtime:
+        runtime.run(warm_up_s)
+        t0 = time.perf_counter()
+        runtime.run(sim_s)  # advances by sim_s
+        return (time.perf_counter() - t0) / sim_s
+
+
+def choose_time_scale(scenario: Scenario, config: RunConfig, priority: int | None) -> tuple[int, str]:
+    """``--time-scale auto``: the smallest power of two that keeps the p99 wake-up delay of this
+    machine's timer within a quarter of the fastest period (:func:`canhil.realtime.auto_time_scale`)
+    and the nodes' work below ``1 / CPU_HEADROOM`` of one CPU (:func:`virtual_load`)."""
     probe = timer_overshoot_us(priority=priority)
-    return auto_time_scale(fastest_period_s(scenario, config), probe), probe
-
-
-KEEP_UP_SKIPPED = 0.02
-"""A run kept up when no task skipped more than this share of its activations ..."""
-KEEP_UP_LATENESS = 0.5
-"""... and no task's p99 lateness exceeded this share of its period."""
-MAX_TIME_SCALE = 32
+    scale = auto_time_scale(fastest_period_s(scenario, config), probe)
+    load = CPU_HEADROOM * virtual_load(scenario, config)
+    while scale < load and scale < MAX_TIME_SCALE:
+        scale *= 2
+    return scale, (f"timer p99 {probe.p99_us:.0f} us late, virtual-time load {load / CPU_HEADROOM:.3f} "
+                   f"CPU s per s: time scale {scale}")
 
 
 def kept_up(timing: dict[str, Any], periods_ns: dict[str, int]) -> tuple[bool, str]:
@@ -113,9 +140,9 @@ def run_realtime_auto(
     failure with the schedule not held is retried slower. Returns
     the result, its timing report and one line per decision.
     """
-    scale, probe = choose_time_scale(scenario, config, priority)
+    scale, why = choose_time_scale(scenario, config, priority)
     periods = {task.name: task.period_ns for node in scenario.build(config) for task in node.tasks}
-    notes = [f"timer p99 {probe.p99_us:.0f} us late: time scale {scale}"]
+    notes = [why]
     while True:
         result, timing = run_realtime(scenario, config, out_dir, priority=priority, time_scale=scale, **kwargs)
         ok, what = kept_up(timing, periods)

@@ -12,6 +12,8 @@
 #   VENV            virtualenv with the project's dependencies (default .venv)
 #   TIER_TIMEOUT    time limit of the whole tier in seconds (default 1200)
 #   VM_MEMORY       guest memory (default 1G); VM_CPUS guest CPUs (default 2)
+#   VM_APPEND       guest kernel command line (default "tsc=reliable")
+#   VM_QEMU_OPTS    extra QEMU options (vng --qemu-opts), e.g. "-cpu max,avx=off"
 #   VIRTME_NG_SPEC  pip requirement for virtme-ng (default virtme-ng==1.42)
 #   VM_BLOCK_MODULES  top-level modules made unimportable inside the VM (default asammdf;
 #                   empty: none). python-can's can.io.mf4 imports asammdf (and with it
@@ -20,13 +22,19 @@
 set -euo pipefail
 
 # The test tier itself: change it here. Run from the checkout with the venv's bin first on PATH.
-TIER_CMD="${TIER_CMD:-python -m pytest -m socketcan -rs -p no:cacheprovider tests hil_tests}"
+# Only the test modules that mark tests `socketcan` are collected: collecting all of tests/ and
+# hil_tests/ costs 30-60 s under emulation. -rsxP: skips, xfails and the output of passed tests
+# (the measured jitter, timing and verdict numbers) go to the log.
+TIER_FILES="$(grep -l -E 'mark\.socketcan' tests/test_*.py hil_tests/test_*.py 2>/dev/null | tr '\n' ' ' || true)"
+TIER_CMD="${TIER_CMD:-python -m pytest -m socketcan -rsxP -p no:cacheprovider ${TIER_FILES:-tests hil_tests}}"
 
 CHECKOUT="$PWD"
 VENV="$(cd "${VENV:-.venv}" && pwd)"
 TIER_TIMEOUT="${TIER_TIMEOUT:-1200}"
 VM_MEMORY="${VM_MEMORY:-1G}"
 VM_CPUS="${VM_CPUS:-2}"
+VM_APPEND="${VM_APPEND:-tsc=reliable}"
+VM_QEMU_OPTS="${VM_QEMU_OPTS:-}"
 VIRTME_NG_SPEC="${VIRTME_NG_SPEC:-virtme-ng==1.42}"
 VM_BLOCK_MODULES="${VM_BLOCK_MODULES-asammdf}"
 DEB_PACKAGES=(qemu-system-x86 linux-image-amd64 can-utils busybox-static)
@@ -108,12 +116,22 @@ for dir in "${FAST_DIRS[@]}"; do RODIRS+=(--rodir "$dir=$dir"); done
 # included, inherits PYTHONPATH.
 SITE_DIR="$(mktemp -d "${TMPDIR:-/tmp}/vm-tier-site.XXXXXX")"
 chmod 755 "$SITE_DIR"
+# matplotlib's font cache, built here in seconds (the guest's HOME is new at every boot, and
+# building it under emulation takes about half a minute); the guest's MPLCONFIGDIR points here.
+MPLCONFIGDIR="$SITE_DIR/matplotlib" "$VENV/bin/python" -c "import matplotlib.font_manager" \
+    || log "could not build matplotlib's font cache (the guest will)"
 cat > "$SITE_DIR/sitecustomize.py" <<EOF_SITE
 # Written by .ci/vm-tier.sh for the VM's socketcan tier: these modules cannot be imported here.
 import sys
 
 sys.modules.update(dict.fromkeys("$VM_BLOCK_MODULES".split()))
 EOF_SITE
+
+# A fixed pure-Python loop timed here and in the guest: how much slower the guest runs now
+# (20-30x on an idle 2-CPU host; a busy host, e.g. another VM, makes it much slower, and the
+# tier's real-time tests with it).
+CALIBRATION='import time; t = time.perf_counter(); sum(i * i for i in range(200000)); print(round((time.perf_counter() - t) * 1e3, 1))'
+HOST_CALIBRATION_MS="$("$VENV/bin/python" -c "$CALIBRATION")"
 
 # The guest's script goes in a file: vng passes --exec on the kernel command line
 # (base64), and a script longer than about 1.5 kB silently hangs the guest's boot.
@@ -132,7 +150,7 @@ done
 export PATH='$VENV/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin'
 export VIRTUAL_ENV='$VENV' CANHIL_REQUIRE_SOCKETCAN=1 PYTHONUNBUFFERED=1 LANG=C.UTF-8
 export PYTHONPATH='$SITE_DIR'
-export HOME=/tmp/home MPLBACKEND=Agg
+export HOME=/tmp/home MPLBACKEND=Agg MPLCONFIGDIR='$SITE_DIR/matplotlib'
 mkdir -p "\$HOME"
 cd '$CHECKOUT'
 modprobe vcan
@@ -141,6 +159,8 @@ ip link set dev vcan0 mtu 16
 ip link set dev vcan0 up
 echo "vm-tier: guest up after \$(cut -d' ' -f1 /proc/uptime) s (\$(uname -r), \$(nproc) CPUs," \
     "clocksource \$(cat /sys/devices/system/clocksource/clocksource0/current_clocksource))" >&2
+echo "vm-tier: Python calibration loop \$(python -c '$CALIBRATION') ms in the guest," \
+    "$HOST_CALIBRATION_MS ms on the host" >&2
 $TIER_CMD ${*:+$(printf '%q ' "$@")}
 EOF_INNER
 
@@ -150,8 +170,8 @@ trap 'finish VM' EXIT
 set +e
 PATH="$VENV/bin:$PATH" timeout --kill-after=30 "$TIER_TIMEOUT" \
     vng --disable-kvm --run "$KERNEL" --memory "$VM_MEMORY" --cpus "$VM_CPUS" \
-        --append "tsc=reliable" --rwdir "$CHECKOUT" "${RODIRS[@]}" --cwd "$CHECKOUT" \
-        --exec "bash $INNER_SCRIPT" 2>&1 </dev/null | cat
+        --append "$VM_APPEND" --rwdir "$CHECKOUT" "${RODIRS[@]}" --cwd "$CHECKOUT" \
+        ${VM_QEMU_OPTS:+"--qemu-opts=$VM_QEMU_OPTS"} --exec "bash $INNER_SCRIPT" 2>&1 </dev/null | cat
 rc=${PIPESTATUS[0]}
 set -e
 if [ "$rc" -eq 124 ]; then log "time limit of $TIER_TIMEOUT s hit"; fi

@@ -76,7 +76,7 @@ class ProbeReceiver(Node):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from canhil.cli.common import add_bus_arguments, add_realtime_arguments, bus_from_args
+    from canhil.cli.common import add_bus_arguments, add_realtime_arguments, bus_from_args, time_scale
     from canhil.realtime import RealtimeRuntime
 
     parser = argparse.ArgumentParser(prog="python -m canhil.probe")
@@ -93,7 +93,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         node = ProbeSender(network, args.message, period_s=args.period)
     else:
         node = ProbeReceiver(network, args.message)
-    runtime = RealtimeRuntime([node], bus_from_args(args), spin_us=args.spin_us, priority=args.rt_priority)
+    runtime = RealtimeRuntime([node], bus_from_args(args), spin_us=args.spin_us, priority=args.rt_priority,
+                              time_scale=time_scale(args))
     try:
         runtime.run(args.duration)
     finally:

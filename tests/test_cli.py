@@ -64,3 +64,29 @@ def test_failing_verdict_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture[s
 def test_scenarios_lists_descriptions(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["scenarios"]) == 0
     assert "bus_timing" in capsys.readouterr().out
+
+
+def test_node_time_scale_comes_from_the_option_or_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    import argparse
+
+    from canhil.cli.common import TIME_SCALE_ENV, time_scale
+    from canhil.errors import UserError
+
+    monkeypatch.delenv(TIME_SCALE_ENV, raising=False)
+    assert time_scale(argparse.Namespace(time_scale=None)) == 1.0
+    assert time_scale(argparse.Namespace(time_scale=4.0)) == 4.0
+    monkeypatch.setenv(TIME_SCALE_ENV, "8")
+    assert time_scale(argparse.Namespace(time_scale=None)) == 8.0
+    assert time_scale(argparse.Namespace(time_scale=2.0)) == 2.0  # the option wins
+    monkeypatch.setenv(TIME_SCALE_ENV, "fast")
+    with pytest.raises(UserError, match=TIME_SCALE_ENV):
+        time_scale(argparse.Namespace(time_scale=None))
+    with pytest.raises(UserError, match="--time-scale must be >= 1"):
+        time_scale(argparse.Namespace(time_scale=0.5))
+
+
+def test_run_time_scale_rejects_below_one(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "etc_step", "--realtime", "--time-scale", "0.5"])
+    assert exc.value.code == 2
+    assert "expected a number >= 1 or 'auto'" in capsys.readouterr().err

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Any
 
@@ -26,13 +27,20 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                        help="extra keyword argument for can.Bus (repeatable)")
 
 
+TIME_SCALE_ENV = "CANHIL_TIME_SCALE"
+"""Environment default of ``--time-scale`` for the node commands: one setting for every node of a rig."""
+
+
 def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--rt-priority`` and ``--spin-us`` for the real-time runtime."""
+    """``--rt-priority``, ``--spin-us`` and ``--time-scale`` for the real-time runtime."""
     group = parser.add_argument_group("real-time scheduling")
     group.add_argument("--rt-priority", type=int, default=None, metavar="N",
                        help="run under SCHED_FIFO priority N (needs root or CAP_SYS_NICE)")
     group.add_argument("--spin-us", type=float, default=0.0, metavar="US",
                        help="busy-wait the last US microseconds before each deadline (less lateness, more CPU)")
+    group.add_argument("--time-scale", type=float, default=None, metavar="K",
+                       help="slow motion: K wall-clock seconds per second of the node's time (default: "
+                            f"${TIME_SCALE_ENV} or 1); every node on the bus needs the same K")
 
 
 def _parse_value(text: str) -> Any:
@@ -81,13 +89,31 @@ def add_node_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="log every frame (format by suffix: .asc, .blf, .log, ...)")
 
 
+def time_scale(args: argparse.Namespace) -> float:
+    """``--time-scale``, else ``$CANHIL_TIME_SCALE``, else 1; a value below 1 is a user error."""
+    value = args.time_scale
+    if value is None:
+        text = os.environ.get(TIME_SCALE_ENV, "1")
+        try:
+            value = float(text)
+        except ValueError:
+            raise UserError(f"${TIME_SCALE_ENV} must be a number >= 1, got {text!r}") from None
+    if not value >= 1.0:
+        raise UserError(f"--time-scale must be >= 1, got {value:g}")
+    return float(value)
+
+
 def run_node_realtime(node: Node, args: argparse.Namespace, banner: str, detail: str = "") -> RealtimeRuntime:
     """Run ``node`` on the bus the options name until ``--duration`` or Ctrl-C; the log is closed."""
     if args.duration is not None and args.duration <= 0:
         raise UserError(f"--duration must be positive, got {args.duration}")
     bus = bus_from_args(args)
-    runtime = RealtimeRuntime([node], bus, log=args.log, spin_us=args.spin_us, priority=args.rt_priority)
-    print(f"{banner} on {bus.channel_info}{detail}{'' if args.duration else ' (Ctrl-C to stop)'}", file=sys.stderr)
+    scale = time_scale(args)
+    runtime = RealtimeRuntime([node], bus, log=args.log, spin_us=args.spin_us, priority=args.rt_priority,
+                              time_scale=scale)
+    slow = f", slow motion x{scale:g}" if scale != 1.0 else ""
+    print(f"{banner} on {bus.channel_info}{detail}{slow}{'' if args.duration else ' (Ctrl-C to stop)'}",
+          file=sys.stderr)
     try:
         runtime.run(args.duration)
     finally:

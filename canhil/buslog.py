@@ -17,7 +17,7 @@ from can.io import blf as _blf
 from can.io.asc import ASCWriter
 
 from canhil.errors import UserError
-from canhil.logsink import BlfSink
+from canhil.logsink import BlfSink, BlfWrite
 from canhil.node import Frame
 
 VIRTUAL_EPOCH = 1767225600.0
@@ -120,27 +120,27 @@ class BusLog:
         self.epoch = epoch
         self.channel = channel
         self._writer = open_writer(self.path, epoch)
-        self.frames = 0
+        self._frames = 0
+        self._blf: BlfWrite | None = None
         if isinstance(self._writer, VirtualTimeBLFWriter):
-            self._sink = self._writer.sink
-            self.write = self._write_blf  # type: ignore[method-assign]
+            # the compiled listener: the runtime calls it for every frame
+            self._blf = BlfWrite(self._writer.sink, self._writer.write_frame)
+            self.write = self._blf  # type: ignore[method-assign]
+
+    @property
+    def frames(self) -> int:
+        """Frames logged so far."""
+        return self._frames + (self._blf.frames if self._blf is not None else 0)
 
     def write(self, t_ns: int, frame: Frame) -> None:
         """Log a frame at virtual time ``t_ns``."""
         self._writer.on_message_received(to_message(self.epoch + t_ns * 1e-9, frame, self.channel))
-        self.frames += 1
-
-    def _write_blf(self, t_ns: int, frame: Frame) -> None:
-        if frame.is_error:
-            self._writer.write_frame(t_ns, frame)  # type: ignore[attr-defined]
-        else:
-            self._sink(t_ns, frame)
-        self.frames += 1
+        self._frames += 1
 
     def write_message(self, msg: can.Message) -> None:
         """Log a python-can message as it is (real-time runs)."""
         self._writer.on_message_received(msg)
-        self.frames += 1
+        self._frames += 1
 
     def close(self) -> None:
         self._writer.stop()

@@ -14,7 +14,7 @@ adds counter continuity, timeouts after 3 cycle times and recovery.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,7 +22,7 @@ from typing import Any
 import cantools
 import cantools.database
 
-from canhil.e2e import COUNTER_MODULO, CRC8_INIT, CRC8_TABLE, CRC8_XOR_OUT, e2e_crc
+from canhil.e2e import COUNTER_MODULO, CRC8_BYTES, CRC8_INIT, CRC8_XOR_OUT, e2e_crc
 from canhil.errors import DbcError, DecodeError, EncodeError
 
 COUNTER_SIGNAL = "Counter"
@@ -62,6 +62,35 @@ class SignalField:
         if self.integer_scaling:
             return raw * int(self.scale) + int(self.offset)
         return raw * self.scale + self.offset
+
+
+class _FastField:
+    """One signal as the fast encode and decode paths use it (plain attributes, no properties)."""
+
+    def __init__(self, f: SignalField, lo: float, hi: float, labels: dict[str, int], length_bytes: int) -> None:
+        self.name = f.name
+        first, last = f.shift // 8, (f.shift + f.length - 1) // 8
+        self.bit = f.shift % 8
+        """Shift of the signal's least significant bit within its bytes."""
+        self.byte_order: list[int] = (list(range(last, first - 1, -1)) if f.little_endian else
+                                      [length_bytes - 1 - k for k in range(last, first - 1, -1)])
+        """Indices of the signal's payload bytes, most significant first."""
+        self.little_endian = f.little_endian
+        self.shift = f.shift
+        self.mask = f.mask
+        self.signed = f.signed
+        self.sign_bit = f.length - 1
+        self.wrap = 1 << f.length
+        self.scale = f.scale
+        self.offset = f.offset
+        self.integer_scaling = f.integer_scaling
+        self.int_scale = int(f.scale) if f.integer_scaling else 0
+        self.int_offset = int(f.offset) if f.integer_scaling else 0
+        self.lo = lo
+        """Smallest value the fast path encodes (DBC minimum and raw range)."""
+        self.hi = hi
+        self.labels = labels
+        """Value-table label -> raw value (the first raw value of a repeated label, as ``_raw``)."""
 
 
 def _shift_of(signal: Any, length_bytes: int) -> int:
@@ -159,24 +188,22 @@ class MessageCodec:
                 raise DbcError(f"message {self.name}: Counter must be a 4-bit Intel signal within one byte")
         self.counter_byte = counter.shift // 8 if counter is not None else 0
         self.counter_bit = counter.shift % 8 if counter is not None else 0
-        self._fast_encode, self._fast_decode = self._compile()
+        self._layout()
 
-    # -- compiled fast paths ------------------------------------------------
+    # -- fast paths -----------------------------------------------------------
 
-    def _compile(self) -> tuple[Callable[..., bytes], Callable[[bytes], dict[str, Any]]]:
-        """Generate straight-line encode and decode functions for this layout.
+    def _layout(self) -> None:
+        """Precompute the per-signal layout the fast paths walk (compiled with the bench core).
 
         The arithmetic is the general path's (and cantools'): ``round((value -
-        offset) / scale)`` to encode, ``raw * scale + offset`` to decode.
+        offset) / scale)`` to encode, ``raw * scale + offset`` to decode. The
+        encoder's fast path takes in-range numbers and labels; anything else
+        (out-of-range values, NaN, missing signals, unknown labels) goes to
+        :meth:`_encode_generic`, which clamps, counts or raises.
         """
-        env: dict[str, Any] = {"e2e_crc": e2e_crc, "slow": self._encode_generic}
-        enc = ["def encode(values, counter=0, *, clamp=False, stats=None):", "    try:"]
-        parts_little: list[str] = []
-        parts_big: list[str] = []
-        conds: list[str] = []
-        for k, f in enumerate(self.signal_fields):
-            env[f"NAME{k}"] = f.name
-            enc.append(f"        v{k} = values[NAME{k}]")
+        fast: list[_FastField] = []
+        self._encode_fast_ok = True
+        for f in self.signal_fields:
             lo = f.minimum if f.minimum is not None else -math.inf
             hi = f.maximum if f.maximum is not None else math.inf
             if f.signed:
@@ -185,61 +212,113 @@ class MessageCodec:
             elif f.scale > 0:
                 lo = max(lo, f.offset)
                 hi = min(hi, f.offset + f.scale * f.mask)
-            env[f"LO{k}"], env[f"HI{k}"] = lo, hi
-            env[f"OFF{k}"], env[f"SC{k}"] = f.offset, f.scale
-            conds.append(f"LO{k} <= v{k} <= HI{k}" if f.scale > 0 and not f.is_float else "False")
-            term = f"((round((v{k} - OFF{k}) / SC{k}) & {f.mask}) << {f.shift})"
-            (parts_little if f.little_endian else parts_big).append(term)
-        if conds:
-            enc.append(f"        if not ({' and '.join(conds)}):")
-            enc.append("            return slow(values, counter, clamp=clamp, stats=stats)")
+            if not f.scale > 0 or f.is_float or f.length > 52:
+                # beyond 52 bits the float bounds round past the raw range: the general path checks
+                self._encode_fast_ok = False
+            labels: dict[str, int] = {}
+            if f.choices is not None:
+                for raw_choice, label in f.choices.items():
+                    labels.setdefault(label, raw_choice & f.mask)
+            fast.append(_FastField(f, float(lo), float(hi), labels, self.length))
+        self._fast_fields: list[_FastField] = fast
+        # a signal spanning more than 7 bytes would leave the machine-word integers of compiled code
+        self._wide = any(len(f.byte_order) > 7 for f in fast)
         cf = self._counter_field
-        if self.protected and cf is not None:
-            parts_little.append(f"((counter & 15) << {cf.shift})")
-        enc.append(f"        little = {' | '.join(parts_little) or '0'}")
-        enc.append(f"        big = {' | '.join(parts_big) or '0'}")
-        enc.append("    except (KeyError, TypeError, ValueError, OverflowError):")
-        enc.append("        return slow(values, counter, clamp=clamp, stats=stats)")
-        if parts_big:
-            enc.append(f"    data = bytearray(little.to_bytes({self.length}, 'little'))")
-            enc.append(f"    for i, b in enumerate(big.to_bytes({self.length}, 'big')):")
-            enc.append("        data[i] |= b")
-        else:
-            enc.append(f"    data = bytearray(little.to_bytes({self.length}, 'little'))")
-        crc_src: list[str] = []
+        self._counter_shift = cf.shift if self.protected and cf is not None else -1
+        self._crc_start = 0
+        self._crc_shift = 8 * self.crc_index if self.protected else 0
+        self._crc_clear = ~(0xFF << self._crc_shift) if self.protected else -1
         if self.protected:
             assert self.data_id is not None
-            env["T"] = CRC8_TABLE
-            start = CRC8_TABLE[CRC8_TABLE[CRC8_INIT ^ (self.data_id & 0xFF)] ^ ((self.data_id >> 8) & 0xFF)]
-            steps = [f"c = T[c ^ data[{i}]]" for i in range(self.length) if i != self.crc_index]
-            crc_src = [f"    c = {start}", *[f"    {st}" for st in steps]]
-            enc += crc_src
-            enc.append(f"    data[{self.crc_index}] = c ^ {CRC8_XOR_OUT}")
-        enc.append("    return bytes(data)")
-        dec = ["def decode(data):"]
-        dec.append(f"    if len(data) < {self.length}:")
-        dec.append("        return generic(data)")
-        if self._needs_little:
-            dec.append(f"    x = int.from_bytes(data[:{self.length}], 'little')")
-        if self._needs_big:
-            dec.append(f"    y = int.from_bytes(data[:{self.length}], 'big')")
-        items = []
-        for k, f in enumerate(self.signal_fields):
-            src = "x" if f.little_endian else "y"
-            dec.append(f"    r{k} = ({src} >> {f.shift}) & {f.mask}")
-            if f.signed:
-                dec.append(f"    if r{k} >> {f.length - 1}:")
-                dec.append(f"        r{k} -= {1 << f.length}")
-            if f.integer_scaling:
-                items.append(f"NAME{k}: r{k} * {int(f.scale)} + {int(f.offset)}")
+            self._crc_start = CRC8_BYTES[CRC8_BYTES[CRC8_INIT ^ (self.data_id & 0xFF)] ^ ((self.data_id >> 8) & 0xFF)]
+
+    def _encode_fast(
+        self, values: Mapping[str, float | str], counter: int, clamp: bool, stats: EncodeStats | None,
+    ) -> bytes:
+        if not self._encode_fast_ok:
+            return self._encode_generic(values, counter, clamp=clamp, stats=stats)
+        little = 0
+        big = 0
+        for f in self._fast_fields:
+            try:
+                v: Any = values[f.name]
+            except KeyError:
+                return self._encode_generic(values, counter, clamp=clamp, stats=stats)
+            raw: int
+            if type(v) is float:
+                x: float = v
+                if not (f.lo <= x <= f.hi):
+                    return self._encode_generic(values, counter, clamp=clamp, stats=stats)
+                # round(q), half to even, without calling the builtin (q is finite here)
+                q = (x - f.offset) / f.scale
+                raw = math.floor(q)
+                d = q - raw
+                if d > 0.5 or (d == 0.5 and raw & 1):
+                    raw += 1
+            elif isinstance(v, str):
+                code = f.labels.get(v)
+                if code is None:
+                    return self._encode_generic(values, counter, clamp=clamp, stats=stats)
+                raw = code
+            else:  # int, bool, numpy scalars: Python's own arithmetic on the object
+                try:
+                    if not (f.lo <= v <= f.hi):
+                        return self._encode_generic(values, counter, clamp=clamp, stats=stats)
+                    raw = round((v - f.offset) / f.scale)
+                except (TypeError, ValueError, OverflowError):
+                    return self._encode_generic(values, counter, clamp=clamp, stats=stats)
+            if f.little_endian:
+                little |= (raw & f.mask) << f.shift
             else:
-                items.append(f"NAME{k}: r{k} * SC{k} + OFF{k}")
-        dec.append("    return {" + ", ".join(items) + "}")
-        env["generic"] = self._decode_generic
-        crc = ["def crc(data):", *(crc_src or ["    c = 0"]), f"    return c ^ {CRC8_XOR_OUT}"]
-        exec("\n".join(enc) + "\n\n" + "\n".join(dec) + "\n\n" + "\n".join(crc), env)  # noqa: S102
-        self._fast_crc: Callable[[bytes], int] = env["crc"]
-        return env["encode"], env["decode"]
+                big |= (raw & f.mask) << f.shift
+        if self._counter_shift >= 0:
+            little |= (counter & 15) << self._counter_shift
+        n = self.length
+        if big:
+            # a big-endian signal's bits in the little-endian reading of the same bytes
+            little |= int.from_bytes(big.to_bytes(n, "big"), "little")
+        if not self.protected:
+            return little.to_bytes(n, "little")
+        little &= self._crc_clear
+        crc = self._crc_of(little.to_bytes(n, "little"))
+        return (little | crc << self._crc_shift).to_bytes(n, "little")
+
+    def _crc_of(self, data: bytes) -> int:
+        """E2E CRC of the first ``length`` bytes of ``data`` (skipping the CRC byte)."""
+        table = CRC8_BYTES
+        c = self._crc_start
+        skip = self.crc_index
+        for i in range(self.length):
+            if i != skip:
+                c = table[c ^ data[i]]
+        return c ^ CRC8_XOR_OUT
+
+    def _decode_fast(self, data: bytes) -> dict[str, Any]:
+        n = self.length
+        if len(data) < n:
+            return self._decode_generic(data)
+        x = y = 0
+        if self._wide:
+            payload = data if len(data) == n else data[:n]
+            x = int.from_bytes(payload, "little") if self._needs_little else 0
+            y = int.from_bytes(payload, "big") if self._needs_big else 0
+        out: dict[str, Any] = {}
+        for f in self._fast_fields:
+            if self._wide:
+                r = ((x if f.little_endian else y) >> f.shift) & f.mask
+            else:
+                # the signal's bytes, most significant first, then shift and mask
+                acc = 0
+                for i in f.byte_order:
+                    acc = acc << 8 | data[i]
+                r = (acc >> f.bit) & f.mask
+            if f.signed and r >> f.sign_bit:
+                r -= f.wrap
+            if f.integer_scaling:
+                out[f.name] = r * f.int_scale + f.int_offset
+            else:
+                out[f.name] = r * f.scale + f.offset
+        return out
 
     def encode(
         self, values: Mapping[str, float | str], counter: int = 0, *, clamp: bool = False,
@@ -257,7 +336,7 @@ class MessageCodec:
             Clamp out-of-range values to the DBC range (and count them in
             ``stats``) instead of raising :class:`EncodeError`.
         """
-        return self._fast_encode(values, counter, clamp=clamp, stats=stats)
+        return self._encode_fast(values, counter, clamp, stats)
 
     def decode(self, data: bytes, *, choices: bool = False, e2e_fields: bool = False) -> dict[str, Any]:
         """Physical values of the application signals in ``data`` (labels with ``choices``).
@@ -266,7 +345,7 @@ class MessageCodec:
         """
         if choices or e2e_fields:
             return self._decode_generic(data, choices=choices, e2e_fields=e2e_fields)
-        return self._fast_decode(data)
+        return self._decode_fast(data)
 
     @property
     def signal_names(self) -> list[str]:
@@ -391,7 +470,7 @@ class MessageCodec:
         """E2E check of one frame: ``None`` if good, else ``"dlc"`` or ``"crc"``."""
         if len(data) != self.length:
             return "dlc"
-        if self.protected and data[self.crc_index] != self._fast_crc(data):
+        if self.protected and data[self.crc_index] != self._crc_of(data):
             return "crc"
         return None
 
@@ -454,21 +533,39 @@ def default_network() -> Network:
     return _DEFAULT
 
 
-@dataclass
 class Reception:
-    """Result of receiving one frame of a known message."""
+    """Result of receiving one frame of a known message.
 
-    message: str
-    t_ns: int
-    values: dict[str, Any]
-    error: str | None
-    """``None`` for a good frame, else ``"dlc"``, ``"crc"`` or ``"counter_repeated"``."""
-    lost: int = 0
-    """Frames lost before this one, from a skipped counter (the frame itself is good)."""
+    A plain class rather than a dataclass (one is built per frame; compiled, its
+    constructor is native). Equality and ``repr`` are a dataclass's.
+    """
+
+    __slots__ = ("message", "t_ns", "values", "error", "lost")
+
+    def __init__(self, message: str, t_ns: int, values: dict[str, Any], error: str | None, lost: int = 0) -> None:
+        self.message = message
+        self.t_ns = t_ns
+        self.values = values
+        self.error = error
+        """``None`` for a good frame, else ``"dlc"``, ``"crc"`` or ``"counter_repeated"``."""
+        self.lost = lost
+        """Frames lost before this one, from a skipped counter (the frame itself is good)."""
 
     @property
     def ok(self) -> bool:
         return self.error is None
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Reception):
+            return NotImplemented
+        return (self.message, self.t_ns, self.values, self.error, self.lost) == (
+            other.message, other.t_ns, other.values, other.error, other.lost)
+
+    __hash__ = None  # type: ignore[assignment]  # mutable, as a dataclass with eq
+
+    def __repr__(self) -> str:
+        return (f"Reception(message={self.message!r}, t_ns={self.t_ns!r}, values={self.values!r}, "
+                f"error={self.error!r}, lost={self.lost!r})")
 
 
 class RxMonitor:
@@ -524,7 +621,7 @@ class RxMonitor:
             self.good_streak = 0
             self.last_rx_ns = t_ns
             return Reception(codec.name, t_ns, {}, error, 0)
-        values = codec._fast_decode(data)
+        values = codec._decode_fast(data)
         if codec.protected:
             counter = (data[codec.counter_byte] >> codec.counter_bit) & 15
             last = self.last_counter

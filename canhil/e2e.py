@@ -32,6 +32,8 @@ def _make_table(poly: int) -> tuple[int, ...]:
 
 
 CRC8_TABLE: tuple[int, ...] = _make_table(CRC8_POLY)
+CRC8_BYTES: bytes = bytes(CRC8_TABLE)
+"""``CRC8_TABLE`` as bytes (a cheaper lookup in compiled code)."""
 
 
 def crc8_j1850(data: Iterable[int], init: int = CRC8_INIT, xor_out: int = CRC8_XOR_OUT) -> int:

@@ -218,8 +218,14 @@ def _header_state(arbitration_id: int, is_extended: bool, is_remote: bool, dlc: 
     return crc, (rb << 3) | rn, stuffed, len(bits)
 
 
-_HEADER_CACHE: dict[tuple[int, bool, bool, int], tuple[int, int, int, int]] = {}
+_HEADER_CACHE: dict[int, tuple[int, int, int, int]] = {}
 _FIXED_BITS = 15 + TAIL_BITS + INTERMISSION_BITS
+# the tables as bytes: an index into bytes is a native read in compiled code
+_CRC15_HI = bytes(c >> 8 for c in _CRC15_TABLE)
+_CRC15_LO = bytes(c & 0xFF for c in _CRC15_TABLE)
+_STUFF_NEXT = bytes(state for state, _ in _STUFF_TABLE)
+_STUFF_COUNT = bytes(n for _, n in _STUFF_TABLE)
+_STUFF7_COUNT = bytes(n for _, n in _STUFF7_TABLE)
 
 
 def frame_length_fast(
@@ -233,23 +239,32 @@ def frame_length_fast(
     """
     if dlc is None:
         dlc = len(data)
-    key = (arbitration_id, is_extended, is_remote, dlc)
-    head = _HEADER_CACHE.get(key)
-    if head is None:
-        if len(_HEADER_CACHE) > 1 << 16:
-            _HEADER_CACHE.clear()
-        head = _HEADER_CACHE[key] = _header_state(arbitration_id, is_extended, is_remote, dlc)
+    head: tuple[int, int, int, int] | None
+    if 0 <= dlc < 16:
+        key = ((arbitration_id * 2 + (1 if is_extended else 0)) * 2 + (1 if is_remote else 0)) * 16 + dlc
+        head = _HEADER_CACHE.get(key)
+        if head is None:
+            if len(_HEADER_CACHE) > 1 << 16:
+                _HEADER_CACHE.clear()
+            head = _HEADER_CACHE[key] = _header_state(arbitration_id, is_extended, is_remote, dlc)
+    else:
+        head = _header_state(arbitration_id, is_extended, is_remote, dlc)
     crc, state, stuffed, nbits = head
     if not is_remote:
         n = dlc if dlc < 8 else 8
-        crc_table = _CRC15_TABLE
-        stuff = _STUFF_TABLE
-        for byte in data[:n] if len(data) != n else data:
-            crc = ((crc << 8) & 0x7FFF) ^ crc_table[((crc >> 7) ^ byte) & 0xFF]
-            state, s = stuff[(state << 8) | byte]
-            stuffed += s
+        hi = _CRC15_HI
+        lo = _CRC15_LO
+        nxt = _STUFF_NEXT
+        count = _STUFF_COUNT
+        for i in range(n if len(data) >= n else len(data)):
+            byte = data[i]
+            j = ((crc >> 7) ^ byte) & 0xFF
+            crc = ((crc << 8) & 0x7FFF) ^ (hi[j] << 8 | lo[j])
+            k = (state << 8) | byte
+            state = nxt[k]
+            stuffed += count[k]
         nbits += 8 * n
-    state, s = _STUFF_TABLE[(state << 8) | (crc >> 7)]
-    stuffed += s
-    stuffed += _STUFF7_TABLE[(state << 7) | (crc & 0x7F)][1]
+    k = (state << 8) | (crc >> 7)
+    stuffed += _STUFF_COUNT[k]
+    stuffed += _STUFF7_COUNT[(_STUFF_NEXT[k] << 7) | (crc & 0x7F)]
     return nbits + stuffed + _FIXED_BITS

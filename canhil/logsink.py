@@ -9,6 +9,7 @@ file layout, containers and compression stay python-can's.
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from typing import Any, Final
 
 from canhil.node import Frame
@@ -74,3 +75,28 @@ class BlfSink:
         self.count = 0
         if w._buffer_size >= w.max_container_size:
             w._flush()
+
+
+class BlfWrite:
+    """The per-frame listener of a BLF log: data frames to a :class:`BlfSink`, error frames to
+    python-can's own path (``write_error``), and a count of both.
+
+    Parameters
+    ----------
+    sink
+        The sink of the data frames.
+    write_error
+        ``write_error(t_ns, frame)`` logs an error frame.
+    """
+
+    def __init__(self, sink: BlfSink, write_error: Callable[[int, Frame], None]) -> None:
+        self.sink = sink
+        self.write_error = write_error
+        self.frames = 0
+
+    def __call__(self, t_ns: int, frame: Frame) -> None:
+        if frame.is_error:
+            self.write_error(t_ns, frame)
+        else:
+            self.sink(t_ns, frame)
+        self.frames += 1

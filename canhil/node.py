@@ -32,17 +32,40 @@ Handler = Callable[[int, Reception], None]
 TaskFn = Callable[[int], None]
 
 
-@dataclass(slots=True)
 class Frame:
-    """A classic CAN frame as the runtimes move it (timestamps live outside)."""
+    """A classic CAN frame as the runtimes move it (timestamps live outside).
 
-    arbitration_id: int
-    data: bytes
-    is_extended: bool = False
-    is_remote: bool = False
-    is_error: bool = False
-    sender: str = ""
-    """DBC node name of the sender (``""`` when unknown, e.g. from a real bus)."""
+    A plain class rather than a dataclass: compiled, its constructor is native
+    (a dataclass's generated ``__init__`` stays interpreted), and the runtimes
+    build one per frame. Equality and ``repr`` are a dataclass's.
+    """
+
+    __slots__ = ("arbitration_id", "data", "is_extended", "is_remote", "is_error", "sender")
+
+    def __init__(self, arbitration_id: int, data: bytes, is_extended: bool = False, is_remote: bool = False,
+                 is_error: bool = False, sender: str = "") -> None:
+        self.arbitration_id = arbitration_id
+        self.data = data
+        self.is_extended = is_extended
+        self.is_remote = is_remote
+        self.is_error = is_error
+        self.sender = sender
+        """DBC node name of the sender (``""`` when unknown, e.g. from a real bus)."""
+
+    def _key(self) -> tuple[int, bytes, bool, bool, bool, str]:
+        return (self.arbitration_id, self.data, self.is_extended, self.is_remote, self.is_error, self.sender)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Frame):
+            return NotImplemented
+        return self._key() == other._key()
+
+    __hash__ = None  # type: ignore[assignment]  # mutable, as a dataclass with eq
+
+    def __repr__(self) -> str:
+        return (f"Frame(arbitration_id={self.arbitration_id!r}, data={self.data!r}, "
+                f"is_extended={self.is_extended!r}, is_remote={self.is_remote!r}, "
+                f"is_error={self.is_error!r}, sender={self.sender!r})")
 
 
 class Port(Protocol):
@@ -91,7 +114,8 @@ class Node:
         self.tasks: list[Task] = []
         self.handlers: dict[str, list[Handler]] = {}
         self.inputs: dict[str, RxMonitor] = {}
-        self._inputs_by_id: dict[tuple[int, bool], RxMonitor] = {}
+        self._rx_by_id: dict[int, tuple[RxMonitor, list[Handler]]] = {}
+        """Monitor and handlers (``handlers[message]``, the same list) by ``2 * id + is_extended``."""
         self.raw_handlers: list[Callable[[int, Frame], None]] = []
         self._counters: dict[str, int] = {}
         self._port: Port | None = None
@@ -137,9 +161,10 @@ class Node:
             timeout_ns = None if timeout_s is None else seconds_to_ns(timeout_s)
             monitor = RxMonitor(codec, timeout_ns=timeout_ns, recovery_frames=recovery_frames)
             self.inputs[message] = monitor
-            self._inputs_by_id[(codec.frame_id, codec.is_extended)] = monitor
+        handlers = self.handlers.setdefault(message, [])
+        self._rx_by_id[2 * codec.frame_id + (1 if codec.is_extended else 0)] = (monitor, handlers)
         if handler is not None:
-            self.handlers.setdefault(message, []).append(handler)
+            handlers.append(handler)
         return monitor
 
     def on_any(self, handler: Callable[[int, Frame], None]) -> None:
@@ -163,7 +188,7 @@ class Node:
 
         Runtimes may cache the answer: declare receptions before the run starts.
         """
-        return bool(self.raw_handlers) or (arbitration_id, is_extended) in self._inputs_by_id
+        return bool(self.raw_handlers) or 2 * arbitration_id + (1 if is_extended else 0) in self._rx_by_id
 
     def deliver(self, t_ns: int, frame: Frame) -> None:
         """Hand a received frame to the node (runtime side)."""
@@ -173,14 +198,13 @@ class Node:
                 raw(t_ns, frame)
         if frame.is_error or frame.is_remote:
             return
-        monitor = self._inputs_by_id.get((frame.arbitration_id, frame.is_extended))
-        if monitor is None:
+        rx = self._rx_by_id.get(2 * frame.arbitration_id + (1 if frame.is_extended else 0))
+        if rx is None:
             return
+        monitor, handlers = rx
         reception = monitor.receive(t_ns, frame.data)
-        handlers = self.handlers.get(monitor.codec.name)
-        if handlers:
-            for handler in handlers:
-                handler(t_ns, reception)
+        for handler in handlers:
+            handler(t_ns, reception)
 
     # -- helpers for node logic ---------------------------------------------
 

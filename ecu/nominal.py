@@ -284,9 +284,30 @@ class TorqueMap:
         return lo + (hi - lo) * di
 
 
+_TORQUE_MAPS: dict[tuple[TractionNominal, float, float, float], TorqueMap] = {}
+"""Torque maps already built (a map is immutable and depends on its arguments only)."""
+
+
 def engine_torque_map(nominal: TractionNominal, *, max_rpm: float = 7000.0,
                       rpm_step: float = 100.0, deg_step: float = 1.0) -> TorqueMap:
     """The ECU's calibrated torque map from the public Crossley–Cook model.
+
+    Built once per set of arguments and process (:func:`_build_torque_map`);
+    every ECU of a sweep or a scenario group shares it.
+    """
+    key = (nominal, max_rpm, rpm_step, deg_step)
+    found = _TORQUE_MAPS.get(key)
+    if found is None:
+        if len(_TORQUE_MAPS) >= 64:
+            _TORQUE_MAPS.clear()
+        found = _TORQUE_MAPS[key] = _build_torque_map(nominal, max_rpm=max_rpm, rpm_step=rpm_step,
+                                                      deg_step=deg_step)
+    return found
+
+
+def _build_torque_map(nominal: TractionNominal, *, max_rpm: float, rpm_step: float,
+                      deg_step: float) -> TorqueMap:
+    """The torque map of :func:`engine_torque_map`, computed.
 
     For every grid point the steady manifold pressure solves f(Θ)·g(P_m) =
     ṁ_out(N, P_m) (bisection), the air charge per intake event is

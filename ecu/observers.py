@@ -225,6 +225,24 @@ class DeadbeatObserver:
         return gains
 
 
+_EXPM_CACHE: dict[tuple[tuple[int, ...], bytes], FloatArray] = {}
+
+
+def expm_cached(m: FloatArray) -> FloatArray:
+    """``scipy.linalg.expm(m)``, remembered per matrix (the same bits give the same result).
+
+    Every ECU built for a scenario, a sweep point or a baseline designs the same
+    filters: the matrix exponentials are computed once per process. Returns a copy.
+    """
+    key = (tuple(m.shape), np.ascontiguousarray(m, dtype=float).tobytes())
+    found = _EXPM_CACHE.get(key)
+    if found is None:
+        if len(_EXPM_CACHE) >= 256:
+            _EXPM_CACHE.clear()
+        found = _EXPM_CACHE[key] = scipy.linalg.expm(m)
+    return found.copy()
+
+
 def zoh(a: npt.ArrayLike, b: npt.ArrayLike, period_s: float) -> tuple[FloatArray, FloatArray]:
     """Exact zero-order-hold discretization (Φ, Γ) of ẋ = A·x + B·u."""
     a_a = np.atleast_2d(np.asarray(a, dtype=float))
@@ -234,7 +252,7 @@ def zoh(a: npt.ArrayLike, b: npt.ArrayLike, period_s: float) -> tuple[FloatArray
     block = np.zeros((n + m, n + m))
     block[:n, :n] = a_a
     block[:n, n:] = b_a
-    e = scipy.linalg.expm(block * period_s)
+    e = expm_cached(block * period_s)
     return e[:n, :n], e[:n, n:]
 
 
@@ -507,7 +525,7 @@ class SwitchedKalmanFilter:
             block[:2, :2] = -a
             block[:2, 2:] = g @ g.T * process_density
             block[2:, 2:] = a.T
-            e = scipy.linalg.expm(block * period_s)
+            e = expm_cached(block * period_s)
             q = e[2:, 2:].T @ e[:2, 2:]
             q = 0.5 * (q + q.T)
             self.discrete[name] = (

@@ -49,3 +49,16 @@ def test_every_suffix_reads_back(tmp_path: Path, suffix: str) -> None:
 def test_unknown_suffix_is_a_user_error(tmp_path: Path) -> None:
     with pytest.raises(UserError, match="unknown log format '.xyz'"):
         BusLog(tmp_path / "x.xyz")
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc"])
+def test_frames_counts_data_and_error_frames(tmp_path: Path, suffix: str) -> None:
+    path = tmp_path / f"x{suffix}"
+    with BusLog(path) as log:
+        for t, f in _frames()[:20]:
+            log.write(t, f)
+        log.write(30_000_000, Frame(0x100, b"", is_error=True))
+        log.write(31_000_000, Frame(0x101, b"\x01"))
+        assert log.frames == 22
+    back = list(can.LogReader(str(path)))
+    assert len(back) == 22 and back[20].is_error_frame and not back[21].is_error_frame

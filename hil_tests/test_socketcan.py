@@ -18,14 +18,13 @@ go to the CI log (``-rP``).
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from canhil.cli import main
-from tools.vcan import VcanError, vcan_available, vcan_up
+from hil_tests.socketcan_support import require_vcan
 
 CHANNEL = "vcan0"
 ROLES = ("plant", "ecu", "tester")
@@ -33,21 +32,7 @@ ROLES = ("plant", "ecu", "tester")
 
 @pytest.fixture(scope="module")
 def vcan0() -> str:
-    """An up ``vcan0``, else skip; ``CANHIL_REQUIRE_SOCKETCAN=1`` makes that a failure.
-
-    The rule of ``tests/socketcan_support.py`` (which this package cannot import).
-    """
-    available, reason = vcan_available(CHANNEL)
-    if available:
-        try:
-            vcan_up(CHANNEL)
-        except VcanError as exc:
-            available, reason = False, str(exc)
-    if not available:
-        if os.environ.get("CANHIL_REQUIRE_SOCKETCAN") == "1":
-            pytest.fail(f"CANHIL_REQUIRE_SOCKETCAN=1 but: {reason}")
-        pytest.skip(reason)
-    return CHANNEL
+    return require_vcan(CHANNEL)
 
 
 def timing_lines(label: str, reports: dict[str, dict[str, Any]]) -> list[str]:

@@ -45,15 +45,6 @@ from typing import Any
 import can
 import numpy as np
 import pytest
-from socketcan_support import (
-    CHANNEL,
-    TOOL_TIMEOUT_S,
-    can_utility,
-    raw_receivers,
-    require_vcan,
-    socketcan_bus,
-    wait_for_new_receiver,
-)
 
 from canhil.buslog import BusLog
 from canhil.cli import main
@@ -62,6 +53,15 @@ from canhil.node import Frame
 from canhil.virtual import FrameRecorder, VirtualRuntime
 from ecu.node import make_ecu_node
 from hil_tests import tester  # not `import Tester`: pytest would try to collect it
+from hil_tests.socketcan_support import (
+    CHANNEL,
+    TOOL_TIMEOUT_S,
+    can_utility,
+    raw_receivers,
+    require_vcan,
+    socketcan_bus,
+    wait_for_new_receiver,
+)
 from plant_emulator import PtaParams, PtaPlantNode
 
 pytestmark = pytest.mark.socketcan

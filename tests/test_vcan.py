@@ -26,7 +26,11 @@ from pathlib import Path
 
 import can
 import pytest
-from socketcan_support import (
+
+import tools.vcan as vcan_module
+from canhil.cli import main, vcan_cmd
+from canhil.errors import UserError
+from hil_tests.socketcan_support import (
     CHANNEL,
     TOOL_TIMEOUT_S,
     can_utility,
@@ -35,10 +39,6 @@ from socketcan_support import (
     socketcan_bus,
     wait_for_new_receiver,
 )
-
-import tools.vcan as vcan_module
-from canhil.cli import main, vcan_cmd
-from canhil.errors import UserError
 from tools.vcan import (
     CAN_MTU,
     CANFD_MTU,

@@ -7,8 +7,8 @@ With ``CANHIL_REQUIRE_SOCKETCAN=1`` (set by the CI tier) a missing ``vcan0`` or
 can-utils program is a failure instead, so a broken tier cannot pass by
 skipping everything.
 
-Test modules import this as ``from socketcan_support import ...`` (``tests/``
-is not a package) and wrap :func:`require_vcan` in a fixture of their own.
+Test modules (``tests/`` and ``hil_tests/``) import it from here and wrap
+:func:`require_vcan` in a fixture of their own.
 """
 
 from __future__ import annotations

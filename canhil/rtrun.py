@@ -114,8 +114,18 @@ def choose_time_scale(scenario: Scenario, config: RunConfig, priority: int | Non
                    f"CPU s per s: time scale {scale}")
 
 
+FAR_BEHIND = 10.0
+"""A run this many times over the keep-up limits (e.g. 20 % of activations skipped) retries at 4x, not 2x."""
+
+
 def kept_up(timing: dict[str, Any], periods_ns: dict[str, int]) -> tuple[bool, str]:
     """Whether every process held its schedule, and the worst task (for the report)."""
+    score, what = _behind(timing, periods_ns)
+    return score <= 1.0, what
+
+
+def _behind(timing: dict[str, Any], periods_ns: dict[str, int]) -> tuple[float, str]:
+    """How far over the keep-up limits the worst task is (<= 1: kept up), and which task."""
     worst, what = 0.0, "none"
     for role, report in timing.items():
         for task in report["lateness"]:
@@ -127,14 +137,15 @@ def kept_up(timing: dict[str, Any], periods_ns: dict[str, int]) -> tuple[bool, s
                 worst = score
                 what = (f"{role} {task['task']}: {task['overruns']} of {total} activations skipped, "
                         f"p99 lateness {task['p99_us']:.0f} us")
-    return worst <= 1.0, what
+    return worst, what
 
 
 def run_realtime_auto(
     scenario: Scenario, config: RunConfig, out_dir: Path, *, priority: int | None = None, **kwargs: Any,
 ) -> tuple[RunResult, dict[str, Any], list[str]]:
     """:func:`run_realtime` at ``--time-scale auto``: the factor of :func:`choose_time_scale`, doubled
-    (up to :data:`MAX_TIME_SCALE`) while a run fails and its own timing reports say it did not keep up.
+    (up to :data:`MAX_TIME_SCALE`; quadrupled when :data:`FAR_BEHIND`) while a run fails and its own
+    timing reports say it did not keep up.
 
     A run that passed is the result, and so is one that kept up and failed a verdict: only a
     failure with the schedule not held is retried slower. Returns
@@ -145,13 +156,15 @@ def run_realtime_auto(
     notes = [why]
     while True:
         result, timing = run_realtime(scenario, config, out_dir, priority=priority, time_scale=scale, **kwargs)
-        ok, what = kept_up(timing, periods)
+        behind, what = _behind(timing, periods)
+        ok = behind <= 1.0
         if result.passed or ok or scale >= MAX_TIME_SCALE:
             verdict = "passed" if result.passed else "failed"
             notes.append(f"x{scale}: {verdict}, {'kept up' if ok else 'did not keep up'} (worst: {what})")
             break
-        notes.append(f"x{scale}: failed, did not keep up ({what}): time scale {scale * 2}")
-        scale *= 2
+        step = 4 if behind > FAR_BEHIND else 2
+        notes.append(f"x{scale}: failed, did not keep up ({what}): time scale {min(scale * step, MAX_TIME_SCALE)}")
+        scale = min(scale * step, MAX_TIME_SCALE)
     timing["time_scale_auto"] = notes
     return result, timing, notes
 

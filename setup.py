@@ -1,7 +1,9 @@
 """Build script: compiles the bench's hot modules with mypyc where it can.
 
 The virtual-time loop (frame lengths, the simulated bus, the scheduler, the
-node API and the codec) runs about twice as fast compiled. Compilation is
+node API and the codec) runs about twice as fast compiled, and so do the
+per-step models of the closed loops (the plants, the ECU nodes and their
+controllers), which are compiled in the same group. Compilation is
 optional: set ``CANHIL_PURE_PYTHON=1`` to skip it, and a failed compilation
 falls back to pure Python with a warning. ``canhil/_native.json`` records
 the hash of every compiled source; at import, ``canhil._native`` loads the
@@ -28,6 +30,19 @@ COMPILED = [
     "canhil/simbus.py",
     "canhil/virtual.py",
     "canhil/logsink.py",
+    # the closed loops' per-step code: plants and sensors, ECU nodes, controllers, observers
+    "plant_emulator/etc.py",
+    "plant_emulator/sensors.py",
+    "plant_emulator/node.py",
+    "plant_emulator/pneumatic.py",
+    "plant_emulator/traction.py",
+    "ecu/node.py",
+    "ecu/etc_controller.py",
+    "ecu/observers.py",
+    "ecu/pta_controller.py",
+    "ecu/traction_controller.py",
+    "ecu/estimators.py",
+    "ecu/optimizer.py",
 ]
 
 

@@ -24,7 +24,12 @@ whose file belongs to a component:
 
 C functions (math, heapq, struct) have no frame and count for their Python
 caller (Python runs the handler once the C call returns, so the sample lands
-on the caller's next bytecode). Sampling does not slow the calls it measures
+on the caller's next bytecode). The same holds for the mypyc-compiled
+modules (the bench core, the plants, the ECU nodes and controllers: see
+``setup.py``): in a compiled build nearly every sample lands on the few
+interpreted frames left (the tester's stimulus profiles), so the shares mean
+something only with ``CANHIL_PURE_PYTHON=1``; ``valgrind --tool=callgrind``
+(deterministic instruction counts per C function) splits a compiled run. Sampling does not slow the calls it measures
 the way cProfile's per-call hooks do (which inflate the many small functions
 of the codec and the bus); the speed factor is measured in separate,
 unsampled rounds all the same.
@@ -147,12 +152,11 @@ def bench(seconds: float, repeat: int, profile: bool) -> dict[str, Any]:
 
 def core_build() -> str:
     """Whether the bench's hot modules run compiled (mypyc, see setup.py) or as Python sources."""
-    import canhil.codec
-    import canhil.node
-    import canhil.simbus
-    import canhil.virtual
+    import importlib
 
-    mods = (canhil.codec, canhil.node, canhil.simbus, canhil.virtual)
+    names = ("canhil.codec", "canhil.node", "canhil.simbus", "canhil.virtual", "plant_emulator.etc",
+             "plant_emulator.node", "ecu.node", "ecu.etc_controller")
+    mods = [importlib.import_module(name) for name in names]
     native = [m.__name__ for m in mods if not (m.__file__ or "").endswith(".py")]
     return f"compiled ({', '.join(native)})" if native else "Python sources (no current mypyc build)"
 

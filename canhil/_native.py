@@ -21,6 +21,9 @@ from pathlib import Path
 from types import ModuleType
 
 _HERE = Path(__file__).parent
+"""Where ``_native.json`` is (the ``canhil`` package)."""
+_ROOT = _HERE.parent
+"""Where the compiled packages are (``canhil``, ``plant_emulator``, ``ecu``, side by side)."""
 GROUP_LIBRARY = "canhil_native__mypyc"
 """The shared library of the mypyc group (``setup.py``'s ``group_name``)."""
 
@@ -35,8 +38,12 @@ class _SourceFinder(importlib.abc.MetaPathFinder):
                   ) -> importlib.machinery.ModuleSpec | None:
         if fullname not in self.names:
             return None
-        source = _HERE / (fullname.split(".", 1)[1] + ".py")
-        return importlib.util.spec_from_file_location(fullname, source)
+        return importlib.util.spec_from_file_location(fullname, _source(fullname))
+
+
+def _source(module: str) -> Path:
+    """The source file of a dotted module name (``plant_emulator.etc``: ``plant_emulator/etc.py``)."""
+    return _ROOT.joinpath(*module.split(".")).with_suffix(".py")
 
 
 def _compiled_is_current() -> tuple[bool, str]:
@@ -48,12 +55,13 @@ def _compiled_is_current() -> tuple[bool, str]:
     except (OSError, ValueError):
         return False, "unreadable _native.json"
     for module, digest in hashes.items():
-        source = _HERE / (module.split(".", 1)[1] + ".py")
+        source = _source(module)
         try:
             if hashlib.sha256(source.read_bytes()).hexdigest() != digest:
-                return False, f"{source.name} changed since it was compiled (pip install -e . rebuilds)"
+                return False, (f"{source.relative_to(_ROOT)} changed since it was compiled "
+                               "(pip install -e . rebuilds)")
         except OSError:
-            return False, f"{source.name} missing"
+            return False, f"{source.relative_to(_ROOT)} missing"
     return True, "compiled"
 
 

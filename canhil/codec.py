@@ -17,7 +17,7 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import cantools
 import cantools.database
@@ -25,9 +25,9 @@ import cantools.database
 from canhil.e2e import COUNTER_MODULO, CRC8_BYTES, CRC8_INIT, CRC8_XOR_OUT, e2e_crc
 from canhil.errors import DbcError, DecodeError, EncodeError
 
-COUNTER_SIGNAL = "Counter"
-CRC_SIGNAL = "CRC"
-TIMEOUT_CYCLES = 3
+COUNTER_SIGNAL: Final = "Counter"
+CRC_SIGNAL: Final = "CRC"
+TIMEOUT_CYCLES: Final = 3
 """A message is timed out after this many cycle times without a valid frame."""
 
 

@@ -14,11 +14,12 @@ The profile follows AUTOSAR E2E profile 1 in spirit:
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Final
 
 CRC8_POLY = 0x1D
-CRC8_INIT = 0xFF
-CRC8_XOR_OUT = 0xFF
-COUNTER_MODULO = 16
+CRC8_INIT: Final = 0xFF
+CRC8_XOR_OUT: Final = 0xFF
+COUNTER_MODULO: Final = 16
 
 
 def _make_table(poly: int) -> tuple[int, ...]:
@@ -31,7 +32,7 @@ def _make_table(poly: int) -> tuple[int, ...]:
     return tuple(table)
 
 
-CRC8_TABLE: tuple[int, ...] = _make_table(CRC8_POLY)
+CRC8_TABLE: Final[tuple[int, ...]] = _make_table(CRC8_POLY)
 CRC8_BYTES: bytes = bytes(CRC8_TABLE)
 """``CRC8_TABLE`` as bytes (a cheaper lookup in compiled code)."""
 

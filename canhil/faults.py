@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import random
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Final
 
 from canhil.errors import FaultSpecError
 from canhil.node import Frame
@@ -31,7 +31,7 @@ from canhil.node import Frame
 if TYPE_CHECKING:
     from canhil.codec import Network
 
-NS = 1_000_000_000
+NS: Final = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -195,7 +195,7 @@ def _window(kv: dict[str, str]) -> Window:
     return Window(start, None if end is None else round(_number(end, "end") * NS))
 
 
-_KEYS = {
+_KEYS: Final = {
     "drop": {"id", "p", "start", "end"},
     "delay": {"id", "p", "by", "start", "end"},
     "corrupt": {"id", "p", "bits", "start", "end"},

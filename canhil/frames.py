@@ -14,15 +14,16 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Final
 
-INTERMISSION_BITS = 3
+INTERMISSION_BITS: Final = 3
 """Interframe space between two frames on a busy bus (bits)."""
-TAIL_BITS = 1 + 2 + 7
+TAIL_BITS: Final = 1 + 2 + 7
 """CRC delimiter, ACK slot + delimiter, end of frame (bits, never stuffed)."""
 ERROR_FRAME_BITS = 6 + 8
 """Active error flag plus error delimiter (bits), without superposition."""
 
-_CRC15_POLY = 0x4599
+_CRC15_POLY: Final = 0x4599
 
 
 def crc15(bits: Sequence[int]) -> int:
@@ -218,14 +219,14 @@ def _header_state(arbitration_id: int, is_extended: bool, is_remote: bool, dlc: 
     return crc, (rb << 3) | rn, stuffed, len(bits)
 
 
-_HEADER_CACHE: dict[int, tuple[int, int, int, int]] = {}
-_FIXED_BITS = 15 + TAIL_BITS + INTERMISSION_BITS
+_HEADER_CACHE: Final[dict[int, tuple[int, int, int, int]]] = {}
+_FIXED_BITS: Final = 15 + TAIL_BITS + INTERMISSION_BITS
 # the tables as bytes: an index into bytes is a native read in compiled code
-_CRC15_HI = bytes(c >> 8 for c in _CRC15_TABLE)
-_CRC15_LO = bytes(c & 0xFF for c in _CRC15_TABLE)
-_STUFF_NEXT = bytes(state for state, _ in _STUFF_TABLE)
-_STUFF_COUNT = bytes(n for _, n in _STUFF_TABLE)
-_STUFF7_COUNT = bytes(n for _, n in _STUFF7_TABLE)
+_CRC15_HI: Final = bytes(c >> 8 for c in _CRC15_TABLE)
+_CRC15_LO: Final = bytes(c & 0xFF for c in _CRC15_TABLE)
+_STUFF_NEXT: Final = bytes(state for state, _ in _STUFF_TABLE)
+_STUFF_COUNT: Final = bytes(n for _, n in _STUFF_TABLE)
+_STUFF7_COUNT: Final = bytes(n for _, n in _STUFF7_TABLE)
 
 
 def frame_length_fast(

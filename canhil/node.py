@@ -18,14 +18,14 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Final, Protocol
 
 from mypy_extensions import mypyc_attr
 
 from canhil.codec import EncodeStats, MessageCodec, Network, Reception, RxMonitor
 from canhil.errors import UserError
 
-NS_PER_S = 1_000_000_000
+NS_PER_S: Final = 1_000_000_000
 Values = Mapping[str, float | str]
 Producer = Callable[[int], Values | None]
 Handler = Callable[[int, Reception], None]

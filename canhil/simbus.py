@@ -23,11 +23,12 @@ from canhil.frames import ERROR_FRAME_BITS, INTERMISSION_BITS, frame_length_fast
 from canhil.node import Frame
 
 EV_END: Final = 0
-"""Event kinds on the runtime's queue (a frame ends, a delayed frame is queued, a wake-up)."""
+"""Event kinds, in their order at one instant (a frame ends, a task runs, a delayed frame is
+queued, a wake-up); a frame's end is :attr:`SimBus.end_at`, the others go on the runtime's queue."""
 EV_ENQUEUE: Final = 2
 EV_ARBITRATE: Final = 3
-BUSOFF_RECOVERY_BITS = 128 * 11
-TEC_BUSOFF = 255
+BUSOFF_RECOVERY_BITS: Final = 128 * 11
+TEC_BUSOFF: Final = 255
 
 
 def arbitration_key(frame: Frame) -> int:
@@ -65,7 +66,8 @@ class SimBus:  # noqa: PLR0904
     Parameters
     ----------
     schedule
-        ``schedule(t_ns, kind, payload)`` puts an event on the runtime's queue.
+        ``schedule(t_ns, kind, payload)`` puts an event (``EV_ENQUEUE``, ``EV_ARBITRATE``)
+        on the runtime's queue.
     deliver
         ``deliver(t_ns, frame)`` hands a finished frame to every node but its
         sender, and to the log.
@@ -102,6 +104,10 @@ class SimBus:  # noqa: PLR0904
         self.busy = False
         self.arbitrate_at = -1
         """Time of the next arbitration (-1: none); the runtime runs it after every event at that time."""
+        self.end_at = -1
+        """End of the frame (or error frame) on the bus (-1: idle): the runtime calls :meth:`on_end`
+        then, before any other event of that instant (at most one is ever pending, so it is kept
+        here rather than on the runtime's queue)."""
         self.current: tuple[str, Frame] | None = None
         self._stats = BusStats()
         self._per_id: dict[int, int] = {}
@@ -252,7 +258,7 @@ class SimBus:  # noqa: PLR0904
             end = t_ns + self._ns(bits - INTERMISSION_BITS)
             self.idle_at_ns = t_ns + self._ns(bits)
         self.busy_bits += bits
-        self._schedule(end, self.EV_END, None)
+        self.end_at = end
 
     def _error_frame(self, t_ns: int, node: str, frame: Frame, bits: int) -> None:
         # the error is detected somewhere in the frame; an error flag and
@@ -266,7 +272,7 @@ class SimBus:  # noqa: PLR0904
         self._stats.error_frames += 1
         tec = self.tec.get(node, 0) + 8
         self.tec[node] = tec
-        self._schedule(t_ns + self._ns(at_bit + ERROR_FRAME_BITS), self.EV_END, None)
+        self.end_at = t_ns + self._ns(at_bit + ERROR_FRAME_BITS)
         if tec > TEC_BUSOFF:
             self._busoff_after = node
         else:

@@ -19,9 +19,12 @@ from typing import Final
 from canhil.buslog import BusLog
 from canhil.faults import FaultPlan
 from canhil.node import NS_PER_S, Frame, Node, Task
-from canhil.simbus import EV_ARBITRATE, EV_END, SimBus
+from canhil.simbus import EV_ARBITRATE, SimBus
 
 EV_TASK: Final = 1
+"""The event kinds order the events of one instant: a frame's end (``EV_END``, held by the bus
+as :attr:`SimBus.end_at`), then the node tasks (in declaration order), then the delayed frames
+(``EV_ENQUEUE``) and wake-ups (``EV_ARBITRATE``) in the order they were scheduled."""
 
 FrameListener = Callable[[int, Frame], None]
 
@@ -76,7 +79,12 @@ class VirtualRuntime:
     ) -> None:
         self.nodes = list(nodes)
         self.now_ns = 0
-        self._heap: list[tuple[int, int, int, object]] = []
+        self._heap: list[int] = []
+        """Task activations as integers ``t_ns << _task_bits | index`` (``index`` into ``_tasks``):
+        small integers compare faster than tuples, in the order of ``(t_ns, index)``."""
+        self._task_bits = 1
+        self._bus_events: list[tuple[int, int, int, object]] = []
+        """The bus's own events ``(t_ns, kind, seq, payload)`` (faults: delayed frames, wake-ups)."""
         self._seq = 0
         self.bus = SimBus(self._schedule, self._deliver, bitrate=bitrate, faults=faults, seed=seed)
         self.listeners: list[FrameListener] = list(listeners)
@@ -93,20 +101,23 @@ class VirtualRuntime:
                 self._tasks.append((node, task))
         self._started = False
         self.events = 0
-        self._receivers: dict[tuple[int, str], list[Node]] = {}
+        self._receivers: dict[str, dict[int, list[Node]]] = {}
+        """Receivers of a frame by its sender and arbitration id (the first frame decides)."""
 
     def _schedule(self, t_ns: int, kind: int, payload: object) -> None:
         self._seq += 1
-        heapq.heappush(self._heap, (t_ns, kind, self._seq, payload))
+        heapq.heappush(self._bus_events, (t_ns, kind, self._seq, payload))
 
     def _bind_schedule(self) -> Callable[[int, int, object], None]:
         return self._schedule
 
     def _deliver(self, t_ns: int, frame: Frame) -> None:
-        key = (frame.arbitration_id, frame.sender)
-        receivers = self._receivers.get(key)
+        by_id = self._receivers.get(frame.sender)
+        if by_id is None:
+            by_id = self._receivers[frame.sender] = {}
+        receivers = by_id.get(frame.arbitration_id)
         if receivers is None:
-            receivers = self._receivers[key] = [
+            receivers = by_id[frame.arbitration_id] = [
                 n for n in self.nodes if n.name != frame.sender and n.wants(frame.arbitration_id, frame.is_extended)
             ]
         for node in receivers:
@@ -119,9 +130,10 @@ class VirtualRuntime:
         for node in self.nodes:
             node.now_ns = 0
             node.start(0)
+        self._task_bits = bits = max(1, len(self._tasks).bit_length())
         for index, (_, task) in enumerate(self._tasks):
             # tasks use their index as the tie-breaker: declaration order
-            heapq.heappush(self._heap, (task.phase_ns, EV_TASK, -len(self._tasks) + index, index))
+            heapq.heappush(self._heap, task.phase_ns << bits | index)
         self.bus.start()
 
     def run(self, duration_s: float | None = None, *, until_ns: int | None = None) -> None:
@@ -133,14 +145,24 @@ class VirtualRuntime:
                 raise ValueError("give duration_s or until_ns")
             until_ns = self.now_ns + round(duration_s * NS_PER_S)
         heap = self._heap
+        bus_events = self._bus_events
         tasks = self._tasks
+        bits = self._task_bits
+        mask = (1 << bits) - 1
+        periods = [task.period_ns << bits for _, task in tasks]
         bus = self.bus
         pop = heapq.heappop
         push = heapq.heappush
         events = 0
+        never = until_ns + 1
         while True:
+            top = (heap[0] >> bits) if heap else never
+            ev = bus_events[0][0] if bus_events else never
+            # a task comes before the bus's own events of its instant (EV_TASK < EV_ENQUEUE)
+            nxt = top if top <= ev else ev
+            end = bus.end_at
             arb = bus.arbitrate_at
-            if arb >= 0 and (not heap or heap[0][0] > arb):
+            if arb >= 0 and nxt > arb and (end < 0 or end > arb):
                 # every event at this instant has run: the bus arbitrates
                 if arb >= until_ns:
                     break
@@ -148,22 +170,32 @@ class VirtualRuntime:
                 self.now_ns = arb
                 bus.on_arbitrate(arb)
                 continue
-            if not heap or heap[0][0] >= until_ns:
+            if 0 <= end <= nxt:
+                # a frame's end (EV_END) comes first at its instant
+                if end >= until_ns:
+                    break
+                bus.end_at = -1
+                self.now_ns = end
+                events += 1
+                bus.on_end(end)
+                continue
+            if nxt >= until_ns:
                 break
-            t, kind, seq, payload = pop(heap)
-            self.now_ns = t
+            self.now_ns = nxt
             events += 1
-            if kind == EV_TASK:
-                node, task = tasks[payload]  # type: ignore[call-overload]
-                node.now_ns = t
-                task.run(t)
-                push(heap, (t + task.period_ns, EV_TASK, seq, payload))
-            elif kind == EV_END:
-                bus.on_end(t)
-            elif kind == EV_ARBITRATE:
-                bus.on_wake(t)
+            if top <= ev:
+                key = pop(heap)
+                index = key & mask
+                node, task = tasks[index]
+                node.now_ns = nxt
+                task.run(nxt)
+                push(heap, key + periods[index])
             else:
-                bus.on_enqueue(t, payload)
+                _, kind, _, payload = pop(bus_events)
+                if kind == EV_ARBITRATE:
+                    bus.on_wake(nxt)
+                else:
+                    bus.on_enqueue(nxt, payload)
         self.now_ns = until_ns
         self.events += events
 

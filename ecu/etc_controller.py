@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Final
 
 from ecu.nominal import DEG, EtcNominal
 from ecu.observers import PlateSpeedObserver
 
-TWO_OVER_PI = 2.0 / math.pi
+TWO_OVER_PI: Final = 2.0 / math.pi
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import fields, replace
-from typing import Any
+from typing import Any, Final
 
 from canhil.codec import Network, RxMonitor, default_network
 from canhil.errors import UserError
@@ -50,19 +50,19 @@ from ecu.traction_controller import (
     TractionSmcGains,
 )
 
-ECU_NAME = "ECU"
-MODE_INIT = "INIT"
-MODE_CLOSED_LOOP = "CLOSED_LOOP"
-MODE_FALLBACK = "FALLBACK"
-CONTROLLER_ENUM = {"smc": "SMC", "pid": "PID", "dofsac": "DOFSAC",
+ECU_NAME: Final = "ECU"
+MODE_INIT: Final = "INIT"
+MODE_CLOSED_LOOP: Final = "CLOSED_LOOP"
+MODE_FALLBACK: Final = "FALLBACK"
+CONTROLLER_ENUM: Final = {"smc": "SMC", "pid": "PID", "dofsac": "DOFSAC",
                    "optimal-dofsac": "OPTIMAL_DOFSAC", "none": "NONE"}
-LOOP_CONTROLLERS = {
+LOOP_CONTROLLERS: Final = {
     "etc": ("smc", "pid", "none"),
     "pta": ("smc", "pid", "none"),
     "traction": ("smc", "dofsac", "optimal-dofsac", "none"),
 }
-RAD_TO_DEG = 180.0 / math.pi
-FRAME_BITS = 125
+RAD_TO_DEG: Final = 180.0 / math.pi
+FRAME_BITS: Final = 125
 """Typical stuffed length of an 8-byte classic frame with intermission (111–135 bits)."""
 
 
@@ -299,7 +299,7 @@ class EtcEcuNode(EcuNode):
         sensor = self.sensor
         last = sensor.last_good_ns
         timeout = sensor.timeout_ns
-        if (self.mode is MODE_CLOSED_LOOP and ctl is not None and last is not None
+        if (self.mode == MODE_CLOSED_LOOP and ctl is not None and last is not None
                 and timeout is not None and sensor.good_streak >= sensor.recovery_frames
                 and t_ns - last <= timeout):
             driver = self.driver

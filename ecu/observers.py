@@ -18,12 +18,15 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Final, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
 import scipy.linalg
 
-FloatArray = npt.NDArray[np.float64]
+FloatArray: TypeAlias = npt.NDArray[np.float64]
+"""Float arrays (an explicit alias: still a type where numpy is missing, as in the isolated build
+environment of ``setup.py``, where mypyc sees numpy as ``Any``)."""
 
 
 # -- pole placement --------------------------------------------------------------
@@ -225,7 +228,7 @@ class DeadbeatObserver:
         return gains
 
 
-_EXPM_CACHE: dict[tuple[tuple[int, ...], bytes], FloatArray] = {}
+_EXPM_CACHE: Final[dict[tuple[tuple[int, ...], bytes], FloatArray]] = {}
 
 
 def expm_cached(m: FloatArray) -> FloatArray:

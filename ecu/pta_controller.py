@@ -12,13 +12,14 @@ valve command, estimates it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Final
 
 from ecu.nominal import PtaNominal
 from ecu.observers import AffineModel, SwitchedKalmanFilter
 
-HOLD = "HOLD"
-VACUUM = "VACUUM"
-VENT = "VENT"
+HOLD: Final = "HOLD"
+VACUUM: Final = "VACUUM"
+VENT: Final = "VENT"
 VALVE_STATES = (HOLD, VACUUM, VENT)
 
 

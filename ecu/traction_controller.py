@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Final
 
 from ecu.estimators import LowPass
 from ecu.nominal import TorqueMap, TractionNominal, engine_torque_map
 from ecu.optimizer import PeriodicSwitchingOptimizer
 
-RPM_TO_RAD_S = 2.0 * math.pi / 60.0
-KMH_TO_M_S = 1.0 / 3.6
+RPM_TO_RAD_S: Final = 2.0 * math.pi / 60.0
+KMH_TO_M_S: Final = 1.0 / 3.6
 
 
 class WheelForceEstimator:

@@ -11,8 +11,12 @@
 * :mod:`plant_emulator.node` - the plant nodes.
 
 Never imported by ``ecu``: the ECU knows the plant only through the bus.
+The hot modules are compiled with the bench core (``setup.py``); ``canhil``
+is imported first so that :mod:`canhil._native` decides between the compiled
+and the source modules before any of them loads.
 """
 
+import canhil  # noqa: F401  (first: compiled or source modules, see canhil._native)
 from plant_emulator._common import parameter_table, with_overrides
 from plant_emulator.etc import ElectronicThrottle, EtcParams
 from plant_emulator.node import (

@@ -60,23 +60,24 @@ import cmath
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
 from plant_emulator._common import event_time, parameter, require
 
-DEG = math.pi / 180.0
-NS = 1e-9
+DEG: Final = math.pi / 180.0
+NS: Final = 1e-9
 
-SLIP = 0
-STUCK = 1
-ROOT_TOL = 1e-12
+SLIP: Final = 0
+STUCK: Final = 1
+ROOT_TOL: Final = 1e-12
 """Event times are located to about this many seconds."""
 
-FREE = "stuck"
-LIMP_HOME = "limp_home"
-UPPER_STOP = "upper_stop"
-LOWER_STOP = "lower_stop"
+FREE: Final = "stuck"
+LIMP_HOME: Final = "limp_home"
+UPPER_STOP: Final = "upper_stop"
+LOWER_STOP: Final = "lower_stop"
 
 LOH = "Loh et al. 2013 (Bosch DV-E5), referred to the plate"
 

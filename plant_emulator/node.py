@@ -22,7 +22,7 @@ model (the dynamics do not change), which keeps the 10 ms plants cheap.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Final
 
 from canhil.codec import Network, Reception, RxMonitor
 from canhil.node import Node
@@ -37,10 +37,10 @@ from plant_emulator.traction import (
     TractionVehicle,
 )
 
-NODE_NAME = "PLANT"
-NO_DEADLINE = 1 << 62
+NODE_NAME: Final = "PLANT"
+NO_DEADLINE: Final = 1 << 62
 """Sentinel: no timeout pending."""
-KMH = 3.6
+KMH: Final = 3.6
 """km/h per m/s."""
 
 
@@ -134,10 +134,8 @@ class PlantNode(Node):
         self.noise = NoiseSource(seed)
         self.commands: list[HeldCommand] = []
         self._earliest_deadline = NO_DEADLINE
-
-    def _advance_model(self, t_ns: int) -> None:
-        """Advance the plant model (subclasses bind this to the model's ``advance_to``)."""
-        raise NotImplementedError
+        self._advance_model: Callable[[int], None] = _no_model
+        """Advance the plant model to ``t_ns`` (subclasses bind the model's ``advance_to``)."""
 
     @property
     def safe_state(self) -> bool:
@@ -188,7 +186,7 @@ class EtcPlantNode(PlantNode):
         super().__init__(network, seed)
         self.params = params if params is not None else EtcParams()
         self.plant = ElectronicThrottle(self.params)
-        self._advance_model = self.plant.advance_to  # type: ignore[method-assign]
+        self._advance_model = self.plant.advance_to
         p = self.params
         self.tps = ThrottlePositionPair(self.noise.channel(p.tps_noise_deg),
                                         self.noise.channel(p.tps2_noise_v))
@@ -212,6 +210,10 @@ class EtcPlantNode(PlantNode):
                 "MotorCurrentTrue": current}
 
 
+def _no_model(t_ns: int) -> None:
+    raise NotImplementedError("a plant node binds _advance_model to its model's advance_to")
+
+
 def _valve_state(raw: Any) -> int | None:
     code = int(raw)
     return code if code in VALVE_NAMES else None
@@ -231,7 +233,7 @@ class PtaPlantNode(PlantNode):
         super().__init__(network, seed)
         self.params = params if params is not None else PtaParams()
         self.plant = PneumaticActuator(self.params)
-        self._advance_model = self.plant.advance_to  # type: ignore[method-assign]
+        self._advance_model = self.plant.advance_to
         self._noise = self.noise.channel(self.params.position_noise_deg)
         self.valve = HeldCommand(self, "PTA_ValveCmd", "Valve", VENT, self.plant.set_valve,
                                  convert=_valve_state)
@@ -278,7 +280,7 @@ class TractionPlantNode(PlantNode):
         super().__init__(network, seed)
         self.params = params if params is not None else TractionParams()
         self.plant = TractionVehicle(self.params, schedule)
-        self._advance_model = self.plant.advance_to  # type: ignore[method-assign]
+        self._advance_model = self.plant.advance_to
         p = self.params
         self._rpm_noise = self.noise.channel(p.engine_speed_noise_rpm)
         self._throttle_noise = self.noise.channel(p.throttle_noise_deg)

@@ -26,17 +26,18 @@ from __future__ import annotations
 
 import cmath
 from dataclasses import dataclass
+from typing import Final
 
 from plant_emulator._common import event_time, parameter, require
 
-NS = 1e-9
-HOLD = 0
-VACUUM = 1
-VENT = 2
-VALVE_NAMES = {HOLD: "HOLD", VACUUM: "VACUUM", VENT: "VENT"}
+NS: Final = 1e-9
+HOLD: Final = 0
+VACUUM: Final = 1
+VENT: Final = 2
+VALVE_NAMES: Final = {HOLD: "HOLD", VACUUM: "VACUUM", VENT: "VENT"}
 VALVE_CODES = {name: code for code, name in VALVE_NAMES.items()}
-ROOT_TOL = 1e-10
-STEP_CACHE_SIZE = 1024
+ROOT_TOL: Final = 1e-10
+STEP_CACHE_SIZE: Final = 1024
 """Step lengths whose matrices are kept per valve state (virtual time repeats a few)."""
 
 

@@ -15,10 +15,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
-NOISE_BLOCK = 1024
+NOISE_BLOCK: Final = 1024
 """Variates drawn from numpy at a time, per channel."""
 
 

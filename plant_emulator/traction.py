@@ -52,17 +52,18 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
 from plant_emulator._common import parameter, require
 
-NS = 1e-9
-RPM = 30.0 / math.pi
+NS: Final = 1e-9
+RPM: Final = 30.0 / math.pi
 """rpm per rad/s."""
-GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+GAMMA: Final = 1.0 + 1.0 / math.sqrt(2.0)
 """ROS2's gamma (L-stable choice)."""
-SURFACES = ("DRY", "WET", "SNOW", "ICE", "CONCRETE")
+SURFACES: Final = ("DRY", "WET", "SNOW", "ICE", "CONCRETE")
 """Surface names in the order of the DBC value table ``Plant_Truth.Surface``."""
 SURFACE_CODES = {name: code for code, name in enumerate(SURFACES)}
 
@@ -113,7 +114,7 @@ class TireCurve:
         return self.mu(1.0)
 
 
-TIRE_CURVES: dict[str, TireCurve] = {
+TIRE_CURVES: Final[dict[str, TireCurve]] = {
     "DRY": TireCurve(1.2801, 23.99, 0.52),
     "WET": TireCurve(0.857, 33.822, 0.347),
     "SNOW": TireCurve(0.1946, 94.129, 0.0646),
@@ -264,8 +265,8 @@ def crossley_cook_torque(speed_rad_s: np.ndarray, throttle_deg: np.ndarray,
             + 2.55 * spark * charge - 0.05 * spark**2 * charge)
 
 
-MAP_SPEEDS_RPM = tuple(float(v) for v in range(500, 8001, 100))
-MAP_THROTTLES_DEG = tuple(float(v) for v in range(0, 91))
+MAP_SPEEDS_RPM: Final = tuple(float(v) for v in range(500, 8001, 100))
+MAP_THROTTLES_DEG: Final = tuple(float(v) for v in range(0, 91))
 
 
 class EngineTorqueMap:

@@ -289,15 +289,16 @@ def test_optimal_dofsac_moves_its_threshold_on_snow() -> None:
     """§3.3 (56): on snow the force-maximizing threshold is far below the dry-tuned one."""
     ctl = OptimalDofsacController(NOMINAL, torque_map=ECU_MAP)
     thresholds = []
-    orig = ctl.step
 
-    def step(*args: float) -> float:
-        u = orig(*args)
-        thresholds.append(ctl.threshold)
-        return u
+    class Recorder:  # the controller may be compiled (mypyc): its methods cannot be replaced
+        force_estimate = property(lambda self: ctl.force_estimate)
 
-    ctl.step = step  # type: ignore[method-assign,assignment]
-    optimal, _ = mean_force_ratio(ctl, "snow")
+        def step(self, *args: float) -> float:
+            u = ctl.step(*args)
+            thresholds.append(ctl.threshold)
+            return u
+
+    optimal, _ = mean_force_ratio(Recorder(), "snow")
     fixed, _ = mean_force_ratio(DofsacController(NOMINAL), "snow")
     assert min(thresholds[100:]) < DofsacController(NOMINAL).gains.threshold_rpm_s - 1000.0
     assert optimal > fixed + 0.02

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +15,7 @@ from canhil.faults import (
     Babble,
     BusOff,
     Corrupt,
+    Delay,
     Drop,
     ErrorFrames,
     FaultPlan,
@@ -79,6 +81,52 @@ def test_standard_beats_extended_with_the_same_base_id(network: Network) -> None
     rec = FrameRecorder()
     VirtualRuntime([a, b], listeners=[rec]).run(0.01)
     assert [f.is_extended for _, f in rec.frames] == [False, True]
+
+
+class Clock(Node):
+    """Records its tasks' activations and its receptions in the order they happen."""
+
+    def __init__(self, network: Network, name: str, log: list[tuple[int, str]], phases_ns: list[int]) -> None:
+        super().__init__(network, name)
+        for k, phase in enumerate(phases_ns):
+            self.every(0.001, self._recorder(log, f"{name}{k}"), phase_s=phase * 1e-9)
+        self.on_any(lambda t, f: log.append((t, f"{name}<-{f.arbitration_id:x}")))
+
+    @staticmethod
+    def _recorder(log: list[tuple[int, str]], label: str) -> Callable[[int], None]:
+        return lambda t: log.append((t, label))
+
+
+def test_events_of_one_instant_run_in_their_fixed_order(network: Network) -> None:
+    """A frame's end (delivery) first, then the tasks in declaration order (by node, then by task),
+    over many periods (the scheduler keys tasks by time and declaration index)."""
+    frame = Frame(0x100, bytes(8), sender="S")
+    end_ns = (frame_length_bits(0x100, bytes(8)) - 3) * BIT_NS
+    log: list[tuple[int, str]] = []
+    nodes = [Burst(network, "S", [frame]), Clock(network, "B", log, [end_ns, 0]),
+             Clock(network, "C", log, [0, end_ns])]
+    VirtualRuntime(nodes).run(0.0105)
+    expected: list[tuple[int, str]] = []
+    for k in range(11):
+        t = k * 1_000_000
+        expected += [(t, "B1"), (t, "C0")]
+        if k == 0:
+            expected += [(end_ns, "B<-100"), (end_ns, "C<-100")]
+        if t + end_ns < 10_500_000:
+            expected += [(t + end_ns, "B0"), (t + end_ns, "C1")]
+    assert log == expected
+
+
+def test_delayed_frames_keep_their_order_among_the_bus_events(network: Network) -> None:
+    """Frames delayed to the same instant enter their queue in the order they were sent (the
+    queue is first in, first out for one id), and only then does the bus arbitrate."""
+    frames = [Frame(0x200, bytes([k]) * 8, sender="A") for k in range(3)]
+    rec = FrameRecorder()
+    rt = VirtualRuntime([Burst(network, "A", frames), Burst(network, "B", [])],
+                        faults=FaultPlan([Delay(2_000_000)]), listeners=[rec])
+    rt.run(0.01)
+    assert [f.data[0] for _, f in rec.frames] == [0, 1, 2]
+    assert rec.frames[0][0] == 2_000_000 + (frame_length_bits(0x200, bytes(8)) - 3) * BIT_NS
 
 
 class Talker(Node):

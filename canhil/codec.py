@@ -604,6 +604,9 @@ class RxMonitor:
         self.values: dict[str, Any] = {}
         self.frames = 0
         self.errors: dict[str, int] = {"dlc": 0, "crc": 0, "counter_repeated": 0, "counter_skipped": 0}
+        self.rejected = 0
+        """Frames rejected so far (DLC, CRC, repeated counter): a receiver that looks only now and
+        then sees from this that a bad frame came, even when good frames have restored validity since."""
         self.timeouts = 0
         self._timed_out = False
 
@@ -618,6 +621,7 @@ class RxMonitor:
         lost = 0
         if error is not None:
             self.errors[error] += 1
+            self.rejected += 1
             self.good_streak = 0
             self.last_rx_ns = t_ns
             return Reception(codec.name, t_ns, {}, error, 0)
@@ -630,6 +634,7 @@ class RxMonitor:
                 delta = (counter - last) & 15
                 if delta == 0:
                     self.errors["counter_repeated"] += 1
+                    self.rejected += 1
                     self.good_streak = 0
                     self.last_rx_ns = t_ns
                     return Reception(codec.name, t_ns, values, "counter_repeated", 0)

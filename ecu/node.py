@@ -119,6 +119,7 @@ class EcuNode(Node):
         self.steps = 0
         self._last_run_ns: int | None = None
         self._error_marks: dict[str, tuple[int, int]] = {}
+        self._rejected_marks: dict[str, int] = {}
         self.control_output = 0.0
         self.setpoint_deg = 0.0
         self.estimates = {"PlateSpeedEstimate": 0.0, "TireForceEstimate": 0.0,
@@ -136,31 +137,43 @@ class EcuNode(Node):
         self.monitors[message] = monitor
         c = monitor.errors
         self._error_marks[message] = (c["crc"] + c["dlc"], c["counter_repeated"] + c["counter_skipped"])
+        self._rejected_marks[message] = monitor.rejected
         return monitor
 
+    def _flag_errors(self, monitor: RxMonitor) -> None:
+        """Raise ``FaultCrc`` / ``FaultCounter`` for the errors ``monitor`` counted since the last look."""
+        name = monitor.codec.name
+        c = monitor.errors
+        crc, counter = c["crc"] + c["dlc"], c["counter_repeated"] + c["counter_skipped"]
+        crc0, counter0 = self._error_marks[name]
+        if crc > crc0:
+            self.faults["FaultCrc"] = 1
+        if counter > counter0:
+            self.faults["FaultCounter"] = 1
+        self._error_marks[name] = (crc, counter)
+        self._rejected_marks[name] = monitor.rejected
+
     def _inputs_valid(self, t_ns: int) -> bool:
-        """Check the required inputs; raise the fault flags of those that are not valid."""
+        """Check the required inputs; raise the fault flags of those that are not valid, and of those
+        that rejected a frame since the last step although good frames made them valid again (a
+        sensor faster than the loop, or frames read in a burst)."""
         ok = True
         for monitor in self._required_monitors:
             # fast path: RxMonitor.is_valid without the calls (a fresh good streak)
             last = monitor.last_good_ns
             if (last is not None and monitor.good_streak >= monitor.recovery_frames
                     and (monitor.timeout_ns is None or t_ns - last <= monitor.timeout_ns)):
+                if monitor.rejected != self._rejected_marks[monitor.codec.name]:
+                    self._flag_errors(monitor)
                 continue
             if monitor.is_valid(t_ns):
+                if monitor.rejected != self._rejected_marks[monitor.codec.name]:
+                    self._flag_errors(monitor)
                 continue
-            name = monitor.codec.name
             ok = False
-            c = monitor.errors
-            crc, counter = c["crc"] + c["dlc"], c["counter_repeated"] + c["counter_skipped"]
-            crc0, counter0 = self._error_marks[name]
             if monitor.is_timed_out(t_ns):
                 self.faults["FaultTimeout"] = 1
-            if crc > crc0:
-                self.faults["FaultCrc"] = 1
-            if counter > counter0:
-                self.faults["FaultCounter"] = 1
-            self._error_marks[name] = (crc, counter)
+            self._flag_errors(monitor)
         return ok
 
     def _run(self, t_ns: int) -> None:

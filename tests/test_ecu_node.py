@@ -239,3 +239,23 @@ def test_cli_runs_on_a_virtual_bus(capsys: pytest.CaptureFixture[str], tmp_path:
     err = capsys.readouterr().err
     assert "ecu etc:" in err and "steps" in err
     assert log.stat().st_size > 0
+
+
+def test_a_bad_frame_between_two_steps_is_reported_even_when_validity_returned(network: Network) -> None:
+    """A sensor 10x faster than the 10 ms loop: one corrupted frame, then good ones. By the next step
+    two good frames have made the input valid again (no fallback), but ECU_Status still says FaultCrc."""
+    sender = _Sender(network, {})
+    sender.transmit("PTA_Sensor", lambda t: {"ThrottleAngle": 30.0}, period_s=0.001)
+    ecu = PtaEcuNode(network)
+    recorder = FrameRecorder()
+    faults = parse_faults("corrupt:id=PTA_Sensor,start=0.3029,end=0.3036", network)  # the frame of 0.303 s
+    VirtualRuntime([sender, ecu, DriverNode(network, lambda t: 30.0)], faults=faults,
+                   listeners=[recorder]).run(0.5)
+    status = decoded(network, recorder, "ECU_Status")
+    flagged = [(t, v) for t, v in status if v["FaultCrc"] == 1]
+    assert flagged, "the CRC error was not reported"
+    # once, in the first status after the next step (loop at 2 ms phase, status at 0.3 ms)
+    assert [t // (10 * MS) for t, _ in flagged] == [32], [t for t, _ in flagged]
+    assert all(v["Mode"] == MODE_CLOSED_LOOP for t, v in status if t > 100 * MS)
+    assert ecu.fallbacks == 0
+    assert ecu.monitors["PTA_Sensor"].rejected == 1

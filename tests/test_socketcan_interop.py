@@ -723,7 +723,10 @@ def test_cansend_bad_crc_frame_is_flagged_in_ecu_status(pta_loop: PtaLoop) -> No
             if bytes(message.data) == data:
                 injected.append(message)
             return False
-        return bool(injected) and status_is("FALLBACK", FaultCrc=1)(message)
+        # FALLBACK when the ECU steps before two good frames follow; CLOSED_LOOP with the flag when
+        # it read the bad frame and the good ones in one burst (a loaded VM): FaultCrc either way
+        return bool(injected) and message.arbitration_id == frame_id("ECU_Status") \
+            and decode(message)[1]["FaultCrc"] == 1
 
     filters: list[can.typechecking.CanFilter] = [{"can_id": frame_id(n), "can_mask": 0x7FF}
                                                  for n in ("ECU_Status", "PTA_Sensor")]
@@ -738,7 +741,7 @@ def test_cansend_bad_crc_frame_is_flagged_in_ecu_status(pta_loop: PtaLoop) -> No
         recovered = wait_for(bus, status_is("CLOSED_LOOP", FaultCrc=0), [pta_loop.ecu],
                              "ECU_Status back in CLOSED_LOOP", timeout_s=10.0 * pta_loop.scale)
     values = decode(flagged)[1]
-    print(f"cansend: the bad-CRC PTA_Sensor frame on the bus, FaultCrc=1 in ECU_Status "
+    print(f"cansend: the bad-CRC PTA_Sensor frame on the bus, FaultCrc=1 (Mode {values['Mode']}) in ECU_Status "
           f"{1e3 * (flagged.timestamp - injected[0].timestamp):.1f} ms later, CLOSED_LOOP again after "
           f"{1e3 * (recovered.timestamp - flagged.timestamp):.1f} ms")
     # The CRC, not the counter: a frame that fails its CRC does not count as a counter step.

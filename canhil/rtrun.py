@@ -148,7 +148,8 @@ def run_realtime_auto(
     timing reports say it did not keep up.
 
     A run that passed is the result, and so is one that kept up and failed a verdict: only a
-    failure with the schedule not held is retried slower. Returns
+    failure with the schedule not held is retried slower. The decisions are also written to
+    ``out_dir/realtime-time-scale.json``. Returns
     the result, its timing report and one line per decision.
     """
     scale, why = choose_time_scale(scenario, config, priority)
@@ -166,6 +167,7 @@ def run_realtime_auto(
         notes.append(f"x{scale}: failed, did not keep up ({what}): time scale {min(scale * step, MAX_TIME_SCALE)}")
         scale = min(scale * step, MAX_TIME_SCALE)
     timing["time_scale_auto"] = notes
+    (out_dir / "realtime-time-scale.json").write_text(json.dumps({"time_scale": scale, "decisions": notes}, indent=1))
     return result, timing, notes
 
 

@@ -32,6 +32,36 @@ def pta_kalman_filter(nominal: PtaNominal, period_s: float) -> SwitchedKalmanFil
                                 nominal.angle_noise_deg, nominal.process_noise)
 
 
+class _FilteredValveLoop:
+    """What both PTA controllers share: the switched Kalman filter, advanced with the valve
+    command of the last period and corrected with the measured angle."""
+
+    nominal: PtaNominal
+    period_s: float
+
+    def _reset_filter(self) -> None:
+        self.filter = pta_kalman_filter(self.nominal, self.period_s)
+        self.valve = HOLD
+        self.angle = 0.0
+        self.rate = 0.0
+        self._started = False
+
+    @property
+    def rate_estimate(self) -> float:
+        """θ̇ estimate, deg/s."""
+        return self.rate
+
+    def _estimate(self, angle_deg: float) -> tuple[float, float]:
+        """Predict with last period's valve state, correct with ``angle_deg``: (θ, θ̇) estimates."""
+        kf = self.filter
+        if self._started:
+            kf.predict(self.valve)
+        self._started = True
+        angle, rate = kf.correct(angle_deg)
+        self.angle, self.rate = angle, rate
+        return angle, rate
+
+
 @dataclass(frozen=True)
 class PtaSmcGains:
     """Gains of the switching controller of §5."""
@@ -56,7 +86,7 @@ class PtaSmcGains:
     """A valve is opened only when it brings s this much (deg/s) closer to 0 than HOLD."""
 
 
-class PtaSlidingModeController:
+class PtaSlidingModeController(_FilteredValveLoop):
     """s = ė + k·e with u ∈ {VACUUM, VENT} and a HOLD band; ė from the switched Kalman filter.
 
     Parameters
@@ -79,17 +109,8 @@ class PtaSlidingModeController:
         self.reset()
 
     def reset(self) -> None:
-        self.filter = pta_kalman_filter(self.nominal, self.period_s)
-        self.valve = HOLD
+        self._reset_filter()
         self.surface = 0.0
-        self.angle = 0.0
-        self.rate = 0.0
-        self._started = False
-
-    @property
-    def rate_estimate(self) -> float:
-        """θ̇ estimate, deg/s."""
-        return self.rate
 
     def _predicted_surface(self, valve: str, angle: float, rate: float, target: float) -> float:
         f00, f01, f10, f11, c0, c1 = self.filter.discrete[valve][:6]
@@ -99,12 +120,7 @@ class PtaSlidingModeController:
 
     def step(self, angle_deg: float, setpoint_deg: float) -> str:
         """One period: measured angle and setpoint (deg) → the valve state for the next period."""
-        kf = self.filter
-        if self._started:
-            kf.predict(self.valve)
-        self._started = True
-        angle, rate = kf.correct(angle_deg)
-        self.angle, self.rate = angle, rate
+        angle, rate = self._estimate(angle_deg)
         lo, hi = self.nominal.min_angle_deg, self.nominal.max_angle_deg
         target = min(max(setpoint_deg, lo), hi)
         e = angle - target
@@ -141,7 +157,7 @@ class PtaPidGains:
     integrator_limit: float = 2.0
 
 
-class PtaPidController:
+class PtaPidController(_FilteredValveLoop):
     """PID baseline on the same inputs: c = Kp·e + Ki·∫e + Kd·ė (ė from the same Kalman filter),
     VENT for c > deadband, VACUUM for c < −deadband, HOLD otherwise."""
 
@@ -153,24 +169,11 @@ class PtaPidController:
         self.reset()
 
     def reset(self) -> None:
-        self.filter = pta_kalman_filter(self.nominal, self.period_s)
-        self.valve = HOLD
+        self._reset_filter()
         self.integral = 0.0
-        self.angle = 0.0
-        self.rate = 0.0
-        self._started = False
-
-    @property
-    def rate_estimate(self) -> float:
-        return self.rate
 
     def step(self, angle_deg: float, setpoint_deg: float) -> str:
-        kf = self.filter
-        if self._started:
-            kf.predict(self.valve)
-        self._started = True
-        angle, rate = kf.correct(angle_deg)
-        self.angle, self.rate = angle, rate
+        angle, rate = self._estimate(angle_deg)
         g = self.gains
         target = min(max(setpoint_deg, self.nominal.min_angle_deg), self.nominal.max_angle_deg)
         e = angle - target

@@ -74,10 +74,15 @@ KEEP_UP_LATENESS = 0.5
 MAX_TIME_SCALE = 32
 
 
-def fastest_period_s(scenario: Scenario, config: RunConfig) -> float:
-    """The shortest task period among the scenario's nodes."""
-    periods = [task.period_ns for node in scenario.build(config) for task in node.tasks]
-    return min(periods) * 1e-9 if periods else 1.0
+def task_periods_ns(scenario: Scenario, config: RunConfig) -> dict[str, int]:
+    """Every task of the scenario's nodes by name, with its period."""
+    return {task.name: task.period_ns for node in scenario.build(config) for task in node.tasks}
+
+
+def fastest_period_s(scenario: Scenario, config: RunConfig, periods_ns: dict[str, int] | None = None) -> float:
+    """The shortest task period among the scenario's nodes (``periods_ns``: their :func:`task_periods_ns`)."""
+    periods = task_periods_ns(scenario, config) if periods_ns is None else periods_ns
+    return min(periods.values()) * 1e-9 if periods else 1.0
 
 
 CPU_HEADROOM = 4.0
@@ -101,12 +106,13 @@ def virtual_load(scenario: Scenario, config: RunConfig, sim_s: float = 0.2, warm
         return (time.perf_counter() - t0) / sim_s
 
 
-def choose_time_scale(scenario: Scenario, config: RunConfig, priority: int | None) -> tuple[int, str]:
+def choose_time_scale(scenario: Scenario, config: RunConfig, priority: int | None,
+                      periods_ns: dict[str, int] | None = None) -> tuple[int, str]:
     """``--time-scale auto``: the smallest power of two that keeps the p99 wake-up delay of this
     machine's timer within a quarter of the fastest period (:func:`canhil.realtime.auto_time_scale`)
     and the nodes' work below ``1 / CPU_HEADROOM`` of one CPU (:func:`virtual_load`)."""
     probe = timer_overshoot_us(priority=priority)
-    scale = auto_time_scale(fastest_period_s(scenario, config), probe)
+    scale = auto_time_scale(fastest_period_s(scenario, config, periods_ns), probe)
     load = CPU_HEADROOM * virtual_load(scenario, config)
     while scale < load and scale < MAX_TIME_SCALE:
         scale *= 2
@@ -152,8 +158,8 @@ def run_realtime_auto(
     ``out_dir/realtime-time-scale.json``. Returns
     the result, its timing report and one line per decision.
     """
-    scale, why = choose_time_scale(scenario, config, priority)
-    periods = {task.name: task.period_ns for node in scenario.build(config) for task in node.tasks}
+    periods = task_periods_ns(scenario, config)
+    scale, why = choose_time_scale(scenario, config, priority, periods)
     notes = [why]
     while True:
         result, timing = run_realtime(scenario, config, out_dir, priority=priority, time_scale=scale, **kwargs)

@@ -161,19 +161,15 @@ class EcuNode(Node):
         for monitor in self._required_monitors:
             # fast path: RxMonitor.is_valid without the calls (a fresh good streak)
             last = monitor.last_good_ns
-            if (last is not None and monitor.good_streak >= monitor.recovery_frames
-                    and (monitor.timeout_ns is None or t_ns - last <= monitor.timeout_ns)):
-                if monitor.rejected != self._rejected_marks[monitor.codec.name]:
-                    self._flag_errors(monitor)
-                continue
-            if monitor.is_valid(t_ns):
-                if monitor.rejected != self._rejected_marks[monitor.codec.name]:
-                    self._flag_errors(monitor)
-                continue
-            ok = False
-            if monitor.is_timed_out(t_ns):
-                self.faults["FaultTimeout"] = 1
-            self._flag_errors(monitor)
+            if not ((last is not None and monitor.good_streak >= monitor.recovery_frames
+                     and (monitor.timeout_ns is None or t_ns - last <= monitor.timeout_ns))
+                    or monitor.is_valid(t_ns)):
+                ok = False
+                if monitor.is_timed_out(t_ns):
+                    self.faults["FaultTimeout"] = 1
+                self._flag_errors(monitor)
+            elif monitor.rejected != self._rejected_marks[monitor.codec.name]:
+                self._flag_errors(monitor)
         return ok
 
     def _run(self, t_ns: int) -> None:

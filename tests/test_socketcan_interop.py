@@ -586,32 +586,21 @@ def test_readme_three_terminal_recipe_works_as_written(vcan0: str, tmp_path: Pat
 # a running loop: `canhil plant pta` + `canhil ecu pta` (last in this module: the fixture ends with it)
 
 
-@dataclass
-class PtaLoop:
-    plant: CanhilProcess
-    ecu: CanhilProcess
-    scale: int
-    """Slow-motion factor of both nodes (1: real time)."""
-
-
 @pytest.fixture(scope="module")
-def pta_loop(vcan0: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[PtaLoop]:
+def pta_loop(vcan0: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[NodePair]:
     """``canhil plant pta`` and ``canhil ecu pta --setpoint 30`` on vcan0, the loop closed and settled."""
     log_dir = tmp_path_factory.mktemp("pta_loop")
     pair = start_node_pair(["plant", "pta", *BUS_ARGS, "--duration", RUN_FOREVER_S],
                            ["ecu", "pta", "--setpoint", str(SETPOINT_DEG), *BUS_ARGS, "--duration", RUN_FOREVER_S],
                            log_dir, "pta_step", ("PTA_Sensor", "PTA_ValveCmd"))
     print("pta loop: " + "; ".join(pair.notes))
-    plant, ecu, scale = pair.plant, pair.ecu, pair.scale
-    loop = PtaLoop(plant, ecu, scale)
     try:
-        time.sleep(1.0 * scale)  # the step from the plant's rest angle to the setpoint settles within 0.4 s
-        yield loop
+        time.sleep(1.0 * pair.scale)  # the step from the plant's rest angle to the setpoint settles within 0.4 s
+        yield pair
     except BaseException:
-        plant.kill()
-        ecu.kill()
+        pair.kill()
         raise
-    summaries = [process.stop().strip().splitlines()[-1] for process in (ecu, plant)]
+    summaries = [process.stop().strip().splitlines()[-1] for process in (pair.ecu, pair.plant)]
     print("\n".join(summaries))
     assert "0 send errors" in summaries[1], summaries[1]
 
@@ -630,7 +619,7 @@ def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str]:
 
 
 def test_candump_capture_of_the_loop_reads_in_decode_and_stats(
-    pta_loop: PtaLoop, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    pta_loop: NodePair, tmp_path: Path, capsys: pytest.CaptureFixture[str],
 ) -> None:
     candump = can_utility("candump")
     frames = round(CAPTURE_S / 0.010) * len(LOOP_MESSAGES)
@@ -712,7 +701,7 @@ def bad_crc_frame(codec: MessageCodec, values: dict[str, float], counter: int) -
     return bytes(data)
 
 
-def test_cansend_bad_crc_frame_is_flagged_in_ecu_status(pta_loop: PtaLoop) -> None:
+def test_cansend_bad_crc_frame_is_flagged_in_ecu_status(pta_loop: NodePair) -> None:
     cansend = can_utility("cansend")
     codec = NET["PTA_Sensor"]
     data = bad_crc_frame(codec, {"ThrottleAngle": SETPOINT_DEG}, counter=0)

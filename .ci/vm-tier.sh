@@ -154,6 +154,7 @@ export HOME=/tmp/home MPLBACKEND=Agg MPLCONFIGDIR='$SITE_DIR/matplotlib'
 mkdir -p "\$HOME"
 cd '$CHECKOUT'
 modprobe vcan
+modprobe can-isotp || echo "vm-tier: no can-isotp module (the diagnostics tests will say so)" >&2
 ip link add dev vcan0 type vcan
 ip link set dev vcan0 mtu 16
 ip link set dev vcan0 up

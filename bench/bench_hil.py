@@ -51,7 +51,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from canhil.scenario import RunConfig, Scenario, load_scenarios
+from canhil.runner.scenario import RunConfig, Scenario, load_scenarios
 from canhil.virtual import VirtualRuntime
 
 LOOPS = {"etc (1 ms)": ("etc_step", 50.0), "pta (10 ms)": ("pta_step", 500.0),

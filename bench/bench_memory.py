@@ -18,7 +18,7 @@ import tempfile
 CHILD = r"""
 import json, resource, sys, time
 from pathlib import Path
-from canhil.scenario import RunConfig
+from canhil.runner.scenario import RunConfig
 from canhil.virtual import VirtualRuntime
 from hil_tests.bus_timing import build
 minutes = float(sys.argv[1])

@@ -4,10 +4,22 @@ The format follows the file suffix (``.blf``, ``.asc``, ``.log`` for candump,
 ``.trc``, ``.csv``; a ``.gz`` suffix compresses text formats). Virtual time
 is mapped onto a fixed epoch (:data:`VIRTUAL_EPOCH`, 2026-01-01 00:00:00 UTC)
 so that a virtual-time run writes the same bytes every time.
+
+Flush policy. A virtual-time log is written in 64 KiB batches and 128 KiB BLF
+containers and is complete once closed. A real-time log
+(:class:`canhil.realtime.RealtimeRuntime`) is flushed to the operating system
+every :data:`REALTIME_FLUSH_S` of wall-clock time (:meth:`BusLog.maybe_flush`:
+the BLF writer closes its current container, a text writer flushes its file):
+a logging process killed with SIGKILL leaves a file that reads up to its last
+flush, so it loses at most the frames of the last :data:`REALTIME_FLUSH_S`
+(plus those still in its socket's receive buffer). Page-cache data survives a
+killed process; only a crash of the machine needs ``fsync``, which this does
+not do. ``tests/test_process_faults.py`` kills a logger and counts the loss.
 """
 
 from __future__ import annotations
 
+import time
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -22,6 +34,9 @@ from canhil.node import Frame
 
 VIRTUAL_EPOCH = 1767225600.0
 """POSIX time that virtual time 0 maps to in log files (2026-01-01T00:00:00Z)."""
+
+REALTIME_FLUSH_S = 0.1
+"""A real-time log reaches the operating system at least this often (wall clock) while frames come."""
 
 LOG_SUFFIXES = (".blf", ".asc", ".log", ".trc", ".csv", ".mf4", ".txt")
 
@@ -115,12 +130,17 @@ class BusLog:
         Channel number written with every frame (``0`` = first channel).
     """
 
-    def __init__(self, path: str | Path, epoch: float = VIRTUAL_EPOCH, channel: int | str = 0) -> None:
+    def __init__(self, path: str | Path, epoch: float = VIRTUAL_EPOCH, channel: int | str = 0,
+                 flush_s: float | None = None) -> None:
         self.path = Path(path)
         self.epoch = epoch
         self.channel = channel
+        self.flush_s = flush_s
         self._writer = open_writer(self.path, epoch)
         self._frames = 0
+        self._unflushed = 0
+        self.flushes = 0
+        self._flush_due = 0.0
         self._blf: BlfWrite | None = None
         if isinstance(self._writer, VirtualTimeBLFWriter):
             # the compiled listener: the runtime calls it for every frame
@@ -141,6 +161,36 @@ class BusLog:
         """Log a python-can message as it is (real-time runs)."""
         self._writer.on_message_received(msg)
         self._frames += 1
+        if self.flush_s is not None:
+            if not self._unflushed:
+                self._flush_due = time.monotonic() + self.flush_s
+            self._unflushed += 1
+
+    @property
+    def flush_due(self) -> float | None:
+        """Monotonic time of the next flush, or None (nothing waiting, or no flush policy)."""
+        return self._flush_due if self._unflushed else None
+
+    def maybe_flush(self, now: float | None = None) -> bool:
+        """Flush if frames have waited :attr:`flush_s` (see the module's flush policy)."""
+        if not self._unflushed or (now if now is not None else time.monotonic()) < self._flush_due:
+            return False
+        self.flush()
+        return True
+
+    def flush(self) -> None:
+        """Hand everything logged so far to the operating system: a reader then sees it, even if this
+        process is killed. A BLF log closes its current container (a smaller one)."""
+        w = self._writer
+        if isinstance(w, VirtualTimeBLFWriter):
+            w.sink.flush()
+        if isinstance(w, _blf.BLFWriter):
+            w._flush()
+        file = getattr(w, "file", None)
+        if file is not None and not file.closed:
+            file.flush()
+        self._unflushed = 0
+        self.flushes += 1
 
     def close(self) -> None:
         self._writer.stop()

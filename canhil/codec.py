@@ -29,6 +29,11 @@ COUNTER_SIGNAL: Final = "Counter"
 CRC_SIGNAL: Final = "CRC"
 TIMEOUT_CYCLES: Final = 3
 """A message is timed out after this many cycle times without a valid frame."""
+MAX_DELTA_COUNTER: Final = 3
+"""The largest counter step a receiver accepts from one good frame to the next (AUTOSAR E2E's
+``MaxDeltaCounter``): within the timeout (3 cycles) a sender of one frame per cycle can have lost at
+most two frames, so a larger step is a wrong sequence (another sender, an injected or replayed frame),
+not lost frames."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +63,9 @@ class SignalField:
     def mask(self) -> int:
         return (1 << self.length) - 1
 
-    def raw_to_physical(self, raw: int) -> float:
+    def raw_to_physical(self, raw: int) -> int | float:
+        """``raw * scale + offset``; an integer under integer scaling, as cantools (``int | float``, not
+        ``float``: compiled code would turn the integer into a float)."""
         if self.integer_scaling:
             return raw * int(self.scale) + int(self.offset)
         return raw * self.scale + self.offset
@@ -161,6 +168,12 @@ class MessageCodec:
         if message.is_multiplexed():
             raise DbcError(
                 f"message {self.name}: multiplexed messages are not supported by the runtime codec"
+            )
+        floats = [s.name for s in message.signals if s.is_float]
+        if floats:
+            raise DbcError(
+                f"message {self.name}: signal {floats[0]} is an IEEE float; float signals are not "
+                "supported by the runtime codec"
             )
         fields = [_field(s, self.length) for s in message.signals]
         self.fields: dict[str, SignalField] = {f.name: f for f in fields}
@@ -354,7 +367,14 @@ class MessageCodec:
 
     # -- encoding -----------------------------------------------------------
 
-    def _raw(self, f: SignalField, value: float | str, clamp: bool, stats: EncodeStats | None) -> int:
+    def _raw(self, f: SignalField, value: int | float | str, clamp: bool, stats: EncodeStats | None) -> int:
+        """Raw value of one signal (cantools' ``numeric_scaled_to_raw`` and range check).
+
+        Integers stay exact under integer scaling (64-bit signals, as cantools'
+        integer conversion); a number whose raw value is in the value table is
+        valid outside the DBC range (cantools skips the range check for it:
+        "SNA" codes); other values outside ``[minimum, maximum]`` raise or clamp.
+        """
         if isinstance(value, str):
             if f.choices is None:
                 raise EncodeError(f"{self.name}.{f.name}: text value {value!r} but no value table")
@@ -364,27 +384,48 @@ class MessageCodec:
             raise EncodeError(
                 f"{self.name}.{f.name}: {value!r} is not one of {sorted(f.choices.values())}"
             )
-        value = float(value)
-        if math.isnan(value):
-            raise EncodeError(f"{self.name}.{f.name}: value is NaN")
+        number: int | float
+        if f.integer_scaling and isinstance(value, int):
+            number = int(value)
+        else:
+            number = float(value)
+            if math.isnan(number):
+                raise EncodeError(f"{self.name}.{f.name}: value is NaN")
+        if f.choices is not None and math.isfinite(number):
+            raw_choice = self._quantize(f, number)
+            if raw_choice in f.choices:
+                return raw_choice & f.mask
         lo, hi = f.minimum, f.maximum
-        if lo is not None and value < lo:
+        if lo is not None and number < lo:
             if not clamp:
                 raise EncodeError(
-                    f"{self.name}.{f.name}: {value!r} is below the minimum {lo!r}{f.unit and ' ' + f.unit}"
+                    f"{self.name}.{f.name}: {number!r} is below the minimum {lo!r}{f.unit and ' ' + f.unit}"
                 )
-            value = lo
+            number = lo
             if stats is not None:
                 stats.count(self.name, f.name)
-        elif hi is not None and value > hi:
+        elif hi is not None and number > hi:
             if not clamp:
                 raise EncodeError(
-                    f"{self.name}.{f.name}: {value!r} is above the maximum {hi!r}{f.unit and ' ' + f.unit}"
+                    f"{self.name}.{f.name}: {number!r} is above the maximum {hi!r}{f.unit and ' ' + f.unit}"
                 )
-            value = hi
+            number = hi
             if stats is not None:
                 stats.count(self.name, f.name)
-        raw = round((value - f.offset) / f.scale)
+        if math.isinf(number):
+            raise EncodeError(f"{self.name}.{f.name}: value is {number!r}")
+        return self._fit(f, self._quantize(f, number), number, clamp, stats)
+
+    @staticmethod
+    def _quantize(f: SignalField, number: int | float) -> int:
+        """``round((number - offset) / scale)``, exact for integers under integer scaling."""
+        if f.integer_scaling and isinstance(number, int):
+            q, r = divmod(number - int(f.offset), int(f.scale))
+            return q if r == 0 else round((number - int(f.offset)) / int(f.scale))
+        return round((number - f.offset) / f.scale)
+
+    def _fit(self, f: SignalField, raw: int, value: int | float, clamp: bool, stats: EncodeStats | None) -> int:
+        """``raw`` within the signal's bits (clamped with ``clamp``, else an :class:`EncodeError`)."""
         if f.signed:
             lo_raw, hi_raw = -(1 << (f.length - 1)), (1 << (f.length - 1)) - 1
         else:
@@ -547,7 +588,7 @@ class Reception:
         self.t_ns = t_ns
         self.values = values
         self.error = error
-        """``None`` for a good frame, else ``"dlc"``, ``"crc"`` or ``"counter_repeated"``."""
+        """``None`` for a good frame, else ``"dlc"``, ``"crc"``, ``"counter_repeated"`` or ``"counter_jump"``."""
         self.lost = lost
         """Frames lost before this one, from a skipped counter (the frame itself is good)."""
 
@@ -572,10 +613,12 @@ class RxMonitor:
     """Receive-side E2E and timeout state of one message.
 
     A frame is *good* when its DLC and CRC are right and its counter is new.
-    A repeated counter (stale data) makes the frame bad; a skipped counter
-    is counted as an error (frames were lost) but the frame's values are
-    used, as AUTOSAR's "OK, some lost". The first frame, and the first after
-    a timeout, only resynchronise the counter. The message is *valid* at time ``t``
+    A repeated counter (stale data) makes the frame bad; a counter that skipped
+    one or two values is counted as an error (frames were lost) but the frame's
+    values are used, as AUTOSAR's "OK, some lost"; a step larger than
+    :data:`MAX_DELTA_COUNTER` is a wrong sequence: the frame is rejected and the
+    counter resynchronises to it. The first frame, and the first after a
+    timeout, only resynchronise the counter. The message is *valid* at time ``t``
     when at least ``recovery_frames`` consecutive good frames have arrived
     since the last bad one and the last good frame is no older than
     ``TIMEOUT_CYCLES`` cycle times.
@@ -603,7 +646,8 @@ class RxMonitor:
         self.good_streak = 0
         self.values: dict[str, Any] = {}
         self.frames = 0
-        self.errors: dict[str, int] = {"dlc": 0, "crc": 0, "counter_repeated": 0, "counter_skipped": 0}
+        self.errors: dict[str, int] = {"dlc": 0, "crc": 0, "counter_repeated": 0, "counter_skipped": 0,
+                                       "counter_jump": 0}
         self.rejected = 0
         """Frames rejected so far (DLC, CRC, repeated counter): a receiver that looks only now and
         then sees from this that a bad frame came, even when good frames have restored validity since."""
@@ -638,6 +682,13 @@ class RxMonitor:
                     self.good_streak = 0
                     self.last_rx_ns = t_ns
                     return Reception(codec.name, t_ns, values, "counter_repeated", 0)
+                if delta > MAX_DELTA_COUNTER:
+                    # a wrong sequence: rejected, and the next frame is judged against this one
+                    self.errors["counter_jump"] += 1
+                    self.rejected += 1
+                    self.good_streak = 0
+                    self.last_rx_ns = t_ns
+                    return Reception(codec.name, t_ns, values, "counter_jump", 0)
                 if delta != 1:
                     # frames were lost but this one is intact and new
                     # (AUTOSAR's "OK, some lost"): counted, values used

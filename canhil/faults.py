@@ -8,15 +8,23 @@ Faults act where they would on a vehicle network:
 * :class:`Corrupt` - payload bits flip after the E2E CRC was computed (the
   CAN CRC is fine, so only the E2E CRC catches it);
 * :class:`Silence` - a node sends nothing during a window;
+* :class:`Freeze` - a frame's payload freezes at the last one sent before the
+  window (a hung sensor task or a gateway re-sending its buffer): CRC right,
+  alive counter repeated, so only the counter check catches the stale data;
 * :class:`Babble` - a babbling node keeps a high-priority frame pending;
 * :class:`ErrorFrames` - a transmission is destroyed by an error frame and
   retransmitted; each costs the transmitter 8 on its error counter, and a
-  counter above 255 takes the node bus-off;
+  counter above 255 takes the node bus-off; ``count=N`` keeps destroying every
+  transmission of its ids from the window's start until N are destroyed (past
+  ``end`` too), so that a stimulus reaches error-passive (16 in a row) whatever
+  the seeded error positions make each attempt last;
 * :class:`BusOff` - a node goes bus-off at a given time and recovers later.
 
 A fault specification for the command line is a ``;``-separated list of
 ``kind:key=value,key=value``; times in seconds, ids as numbers or message
-names, e.g. ``drop:id=ETC_Sensor,p=0.05;silence:node=ECU,start=1,end=1.5``.
+names, e.g. ``drop:id=ETC_Sensor,p=0.05;silence:node=ECU,start=1,end=1.5``;
+``busoff:node=ECU,at=0.3`` without ``duration`` recovers by the ISO 11898-1 rule
+(:mod:`canhil.simbus`).
 """
 
 from __future__ import annotations
@@ -75,6 +83,12 @@ class Silence:
 
 
 @dataclass(frozen=True)
+class Freeze:
+    ids: frozenset[int] | None = None
+    window: Window = Window()
+
+
+@dataclass(frozen=True)
 class Babble:
     arbitration_id: int = 0x001
     data: bytes = bytes(8)
@@ -86,6 +100,10 @@ class ErrorFrames:
     ids: frozenset[int] | None = None
     probability: float = 1.0
     window: Window = Window()
+    at_least: int = 0
+    """After the window's start, keep destroying every transmission of ``ids`` (past its end too) until this
+    many are destroyed (``count=N``): a stimulus that must reach a confinement state (16 errors: TEC 128,
+    error-passive) whatever the seeded error positions make each attempt last."""
 
 
 @dataclass(frozen=True)
@@ -96,7 +114,7 @@ class BusOff:
     """Time bus-off lasts; ``None``: the standard 128 × 11 recessive bits."""
 
 
-Fault = Drop | Delay | Corrupt | Silence | Babble | ErrorFrames | BusOff
+Fault = Drop | Delay | Corrupt | Silence | Freeze | Babble | ErrorFrames | BusOff
 
 
 @dataclass
@@ -116,11 +134,11 @@ class FaultPlan:
 
     def send_side(self) -> list[Fault]:
         """The faults that act where a node hands a frame to its controller."""
-        return [f for f in self.faults if isinstance(f, Drop | Delay | Corrupt | Silence)]
+        return [f for f in self.faults if isinstance(f, Drop | Delay | Corrupt | Silence | Freeze)]
 
 
 class SendFaults:
-    """Applies the send-side faults (silence, drop, corrupt, delay) to frames, in that order.
+    """Applies the send-side faults (silence, drop, freeze, corrupt, delay) to frames, in that order.
 
     Shared by the simulated bus and the real-time runtime, so a fault
     specification means the same under both clocks.
@@ -132,7 +150,10 @@ class SendFaults:
         self.drops: list[Drop] = plan.of(Drop)
         self.corrupts: list[Corrupt] = plan.of(Corrupt)
         self.delays: list[Delay] = plan.of(Delay)
-        self.dropped = self.delayed = self.corrupted = self.silenced = 0
+        self.freezes: list[Freeze] = plan.of(Freeze)
+        self._last: dict[tuple[str, int], bytes] = {}
+        """The last payload each sender sent of each id outside a freeze window."""
+        self.dropped = self.delayed = self.corrupted = self.silenced = self.frozen = 0
 
     def _hits(self, fault: Drop | Corrupt | Delay, t_ns: int, ident: int) -> bool:
         return fault.window.active(t_ns) and (fault.ids is None or ident in fault.ids) and (
@@ -149,6 +170,8 @@ class SendFaults:
             if self._hits(d, t_ns, ident):
                 self.dropped += 1
                 return None, 0
+        if self.freezes:
+            frame = self._freeze(t_ns, frame)
         for c in self.corrupts:
             if frame.data and self._hits(c, t_ns, ident):
                 data = bytearray(frame.data)
@@ -163,6 +186,19 @@ class SendFaults:
                 self.delayed += 1
                 return frame, dl.delay_ns
         return frame, 0
+
+
+    def _freeze(self, t_ns: int, frame: Frame) -> Frame:
+        key = (frame.sender, frame.arbitration_id)
+        for f in self.freezes:
+            if f.window.active(t_ns) and (f.ids is None or frame.arbitration_id in f.ids):
+                stale = self._last.get(key)
+                if stale is None:
+                    return frame
+                self.frozen += 1
+                return Frame(frame.arbitration_id, stale, frame.is_extended, frame.is_remote, False, frame.sender)
+        self._last[key] = frame.data
+        return frame
 
 
 def _number(text: str, what: str) -> float:
@@ -200,8 +236,9 @@ _KEYS: Final = {
     "delay": {"id", "p", "by", "start", "end"},
     "corrupt": {"id", "p", "bits", "start", "end"},
     "silence": {"node", "start", "end"},
+    "freeze": {"id", "start", "end"},
     "babble": {"id", "start", "end"},
-    "error": {"id", "p", "start", "end"},
+    "error": {"id", "p", "start", "end", "count"},
     "busoff": {"node", "at", "duration"},
 }
 
@@ -245,10 +282,16 @@ def parse_faults(spec: str, network: Network | None = None) -> FaultPlan:
             if "node" not in kv:
                 raise FaultSpecError(f"fault spec {item!r}: silence needs node=NAME")
             fault = Silence(kv.pop("node"), _window(kv))
+        elif kind == "freeze":
+            fault = Freeze(ids, _window(kv))
         elif kind == "babble":
             fault = Babble(min(ids) if ids else 0x001, bytes(8), _window(kv))
         elif kind == "error":
-            fault = ErrorFrames(ids, p, _window(kv))
+            count = kv.pop("count", "0")
+            at_least = int(_number(count, "count"))
+            if at_least < 0 or at_least != _number(count, "count"):
+                raise FaultSpecError(f"fault spec {item!r}: count={count} is not a whole number >= 0")
+            fault = ErrorFrames(ids, p, _window(kv), at_least)
         else:
             if "node" not in kv or "at" not in kv:
                 raise FaultSpecError(f"fault spec {item!r}: busoff needs node=NAME,at=SECONDS")

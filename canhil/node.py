@@ -219,6 +219,13 @@ class Node:
         self.sent_frames += 1
         self._port.send(Frame(codec.frame_id, data, codec.is_extended, sender=self.name))
 
+    def send_frame(self, frame: Frame) -> None:
+        """Send a frame as it is (its bytes already made: a foreign node's own counter and CRC)."""
+        if self._port is None:
+            raise RuntimeError(f"node {self.name} is not attached to a runtime")
+        self.sent_frames += 1
+        self._port.send(frame)
+
     def valid(self, message: str, t_ns: int | None = None) -> bool:
         """Whether the latest ``message`` values may be used now."""
         return self.inputs[message].is_valid(self.now_ns if t_ns is None else t_ns)

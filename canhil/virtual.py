@@ -120,7 +120,10 @@ class VirtualRuntime:
             receivers = by_id[frame.arbitration_id] = [
                 n for n in self.nodes if n.name != frame.sender and n.wants(frame.arbitration_id, frame.is_extended)
             ]
+        offline = self.bus.offline
         for node in receivers:
+            if offline and node.name in offline:
+                continue  # bus-off: its controller receives nothing
             node.deliver(t_ns, frame)
         for listener in self.listeners:
             listener(t_ns, frame)

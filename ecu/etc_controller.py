@@ -18,6 +18,18 @@ from ecu.nominal import DEG, EtcNominal
 from ecu.observers import PlateSpeedObserver
 
 TWO_OVER_PI: Final = 2.0 / math.pi
+RAMP_SPEED_SHARE: Final = 0.5
+"""Setpoint changes faster than this share of the nominal no-load plate speed are steps."""
+RAMP_HOLD_EXTRA_S: Final = 1e-3
+RAMP_START_SHARE: Final = 0.5
+RAMP_END_SHARE: Final = 0.5
+"""A ramp sample whose rate is below this share of the ramp's (or reversed) ends the smoothing: the ramp's last
+(partial) frame or a new ramp, taken as it comes (smoothed, a finished 300 deg/s ramp ran on at 150 deg/s)."""
+SETPOINT_FRAME_S: Final = 0.01
+OPEN_BRIDGE_A: Final = 0.05
+OPEN_BRIDGE_PREDICTED_A: Final = 0.5
+"""A measured current below ``OPEN_BRIDGE_A`` (5 sensor noise sigmas) while the model predicts more than
+``OPEN_BRIDGE_PREDICTED_A`` (ten times as much) means an open bridge, not a model error."""
 
 
 @dataclass(frozen=True)
@@ -60,10 +72,29 @@ class EtcSmcGains:
 
     c1: float = 150.0
     """C1, 1/s: decay rate of the error on s_w = 0."""
-    braking: float = 1800.0
-    """a_b, rad/s²: the deceleration the surface asks for far from the target."""
+    braking: float = 1200.0
+    """a_b, rad/s²: the deceleration the surface asks for far from the target. Robust choice (the
+    β argument of (46) applied to the braking capacity): the nominal plate brakes at ≈ 1460 rad/s²
+    (8 A), the weakest plate of the box (K_t −10 %, J +20 %, R +30 %, little friction) at ≈ 1000;
+    1800 (the nominal calibration) overshot 4° there, 1200 stays ≤ 0.6°."""
     m1: float = 500.0
     """M1 of (67) (β of (45)–(46)), rad/s²: above the Coulomb level plus model errors."""
+    m1_near: float = 800.0
+    """M1 in the stiction region R_s (|ē| within ``escape_window_deg`` of a held setpoint; 0: ``m1``),
+    rad/s². Sized by (46) for the box, not for the nominal plate: β must exceed the friction error there,
+    static friction up to 2.6x the nominal Coulomb level (351 rad/s²) less the 70 % that (66) cancels,
+    plus the hold current's error from the spring, preload and K_t spreads (~60): ≈ 320 rad/s². Within
+    the boundary layer the switching term is M1·(2/π)·atan(k·s_w): at the layer's edge (k·|s_w| = 1)
+    500 gives 250 (the plate sticks inside the layer), 800 gives 400. Far from the target ``m1``
+    keeps 500 (a larger one overshoots the large steps on the weakest plate)."""
+    m1_rest: float = 550.0
+    """M1 inside the hold band (|ē| < ``hold_band_deg``) of a held setpoint, rad/s²: there the plate is
+    within the verdict band and the switching term mostly turns the speed estimate's noise (0.3-0.9 rad/s
+    at rest on a x2 sensor) into current (M1·(2/π)·k per rad/s inside the layer: 1020 at ``m1_near``,
+    700 here), which shook low-friction plates (static band ±0.4 A for a x0.5 plate) so that they never
+    came to rest to be held. Not smaller: a sticky plate at rest inside the band still needs the
+    switching term to finish its approach (tried over the box at seeds 0 and 1: 150, 300 and 400 lose
+    stiction instances or a default-vehicle seed, 650 a default seed; 550 passes both)."""
     k_surface: float = 2.0
     """k of sgn_k(s_w) (§2.4), s/rad: the boundary layer is |s_w| ≲ 1/k."""
     reach: float = 100.0
@@ -75,12 +106,71 @@ class EtcSmcGains:
     k_preload: float = 1.0 / (0.2 * DEG)
     """k of sgn_k(x − x0) in the preload term of (66), 1/rad."""
     escape_rate: float = 20000.0
-    """Stiction escape, rad/s³: while the plate is stuck (|ẋ| < ``stuck_speed``) outside
-    the hold band, β of (46) grows at this rate until the plate breaks away."""
-    hold_band_deg: float = 0.04
-    """|e| below which the plate may stay stuck (no escape: no stick-slip hunting)."""
-    stuck_speed: float = 0.2
-    """rad/s."""
+    """Stiction escape, rad/s³: while the plate near the target is outside the hold band and
+    not approaching it (ē fell by less than ``motion_band_deg`` over ``motion_window_s``),
+    β of (46) grows at this rate until the plate breaks away. Robustness (46): β must exceed
+    the friction error |Δμ|; it is found on line instead of assumed (static friction of the
+    box: 0.5 to 2.6 times the nominal Coulomb level)."""
+    hold_band_deg: float = 0.07
+    """|ē| (the filtered error) outside which the stiction escape acts on a plate at rest, and inside
+    which ``m1_rest`` replaces ``m1_near``. A hold itself begins on the windowed mean
+    (``rest_hold_band_deg``): the current demand is frozen at the nominal spring-and-preload current
+    (the static friction holds the plate; no noise reaches the voltage, no stick-slip hunting)."""
+    release_band_deg: float = 0.1
+    """The verdict band: a held plate is released to the sliding-mode law when the mean error of the
+    hold exceeds this by ``release_sigmas`` of that mean's noise (or |ē| leaves the escape window: a
+    real disturbance)."""
+    error_filter_s: float = 4e-3
+    """Time constant of ē, the error the stiction escape and the choice of M1 decide on (the sensor noise of
+    a worn sensor, 0.1 deg 1 sigma per track, averaged down by ≈ 3 in the held state)."""
+    escape_window_deg: float = 1.0
+    """The escape acts only within this |ē| (near the target; no wind-up during a large step)."""
+    stuck_speed: float = 1.0
+    """rad/s: a plate faster than this (well above the estimate's noise) is moving."""
+    motion_band_deg: float = 0.04
+    """A plate whose filtered error ē moved less than this over ``motion_window_s`` is at rest."""
+    motion_window_s: float = 5e-3
+    hold_judge_s: float = 24e-3
+    """The mean error of a hold is judged against ``release_band_deg`` after this long: σ/√24 of the fused
+    sensors is ≈ 0.011 deg for a x1.5 sensor (after 8 samples, 0.019: a plate held at 0.07 deg was released
+    on noise and hunted)."""
+    release_sigmas: float = 2.0
+    """A judged hold is released when its mean error exceeds ``release_band_deg`` by this many standard
+    deviations of the mean (estimated from the held samples' own spread, the sensor noise): a plate at
+    rest inside the verdict band is not released on noise (a correction smaller than a stick-slip step
+    only hunts)."""
+    hold_early_judge_s: float = 8e-3
+    """Before ``hold_judge_s`` a hold is released only if the mean exceeds twice the release band (a plate
+    moved by something else, 4σ of the 8-sample mean of a x2 sensor beyond the band)."""
+    hold_window_s: float = 50e-3
+    """The mean error of a hold is the mean of the samples since it began up to this long, then a running
+    mean over about this long (a plate moved by something else during a long hold, e.g. by the last
+    commands before a bus silence, is released within this time, not after as long as the hold lasted)."""
+    hold_speed: float = 0.5
+    """rad/s: the speed estimate must be below this for a hold to begin."""
+    rest_window_s: float = 8e-3
+    """A hold begins on sample means, not on single noisy samples: the mean angle of the last
+    ``rest_window_s`` (σ/√n of the fused sensors: ≈ 0.02 deg for a worn x1.5 sensor at 8 samples) must
+    lie inside the hold band, and it must differ from the mean of the window before by less than
+    ``rest_band_deg`` (the plate at rest), for ``rest_window_s`` in a row."""
+    rest_band_deg: float = 0.05
+    """Largest move of the windowed mean angle over one ``rest_window_s`` for a plate at rest: 0.05 deg
+    in 8 ms is 6 deg/s (0.1 rad/s), at which the plate coasts ≈ 0.001 deg on its Coulomb friction;
+    the difference of two 8-sample means has σ ≈ 0.027 deg on a x1.5 sensor. A hold begun on a plate
+    moving at 20-40 deg/s (what the single-sample test let through) coasted 0.05 deg out of it."""
+    rest_hold_band_deg: float = 0.08
+    """|mean angle − x_r| over ``rest_window_s`` below which a plate at rest is held: inside the verdict
+    band (0.1 deg) by ≈ 1σ of the 8-sample mean of a x2 sensor, and wider than ``hold_band_deg`` on ē, where
+    the escape starts (a plate at rest between the two was shaken by the escape and the switching term
+    without breaking away, and never counted as held)."""
+    breakaway_speed: float = 0.3
+    """rad/s: a plate moving towards the target faster than this has broken away (β's escape ends)."""
+    stiction_share: float = 0.5
+    """Share of the nominal Coulomb level asked for at once against a plate at rest outside the
+    hold band (the least friction a throttle body has: new, warm; the escape adds the rest)."""
+    breakaway_decay: float = 0.9
+    """Per period factor on β's escape part once the plate moves (a decay, not a reset: a noise
+    blip of the speed estimate does not undo the escape)."""
     current_pole: float = 0.6
     """Closed-loop pole of the discrete current layer (0: deadbeat s_z,k+1 = 0)."""
     observer_pole: float = 0.9
@@ -92,9 +182,17 @@ class EtcSmcGains:
     position_gain: float = 1.0
     """Weight of the new measurement in the angle the law uses: x = ŷ + g·(y − ŷ), ŷ the
     observer's one-step prediction (1: the raw sample; < 1 filters the sensor noise)."""
-    ramp_jump_deg: float = 1.5
-    """Setpoint changes up to this size are a ramp (their rate is ẋ_r of (66)); larger: a step."""
-    ramp_hold_extra_s: float = 1e-3
+    ramp_speed_share: float = RAMP_SPEED_SHARE
+    """A setpoint change is a ramp sample if its rate (the change over the interval since the
+    previous change) is at most this share of the nominal plate's no-load speed at full supply
+    (supply / back-EMF constant, ≈ 1790 deg/s: ≈ 900 deg/s); faster: a step. The rule depends
+    only on the nominal model, not on any scenario's ramp rate."""
+    ramp_hold_extra_s: float = RAMP_HOLD_EXTRA_S
+    ramp_start_share: float = RAMP_START_SHARE
+    """The first change after a hold may be the first sample of a ramp: extrapolate it for one
+    frame at this share of the rate it implies over one ``setpoint_frame_s`` (0: a step)."""
+    setpoint_frame_s: float = SETPOINT_FRAME_S
+    """The ``Driver_Cmd`` cycle time of the bus contract (the DBC's GenMsgCycleTime)."""
     """After a ramp sample, x_r keeps its rate for the interval over which that sample came
     (one ``Driver_Cmd`` frame, measured) plus this much (frame jitter), then stops at the last
     value received: a ramp that has ended overshoots its target by at most one frame's move."""
@@ -123,16 +221,28 @@ class EtcSmcGains:
 
 @dataclass(frozen=True)
 class EtcPidGains:
-    """PID on the plate angle, voltage output, with the nominal static feedforward (tuned at 1 ms).
+    """PID on the plate angle with friction and setpoint-rate feed-forward (tuned at 1 ms).
 
-    Units: V/rad, V/(rad·s), V·s/rad. The defaults come from a grid search on
-    the in-test model of §4: the fastest settling with overshoot ≤ 2° and no
-    limit cycle (a larger ``ki`` trades settling time for steady error).
+    Units: V/rad, V/(rad·s), V·s/rad. The defaults are the result of
+    ``python -m tools.tune_etc_pid`` (reproducible: Nelder–Mead of
+    :func:`scipy.optimize.minimize` from the previous grid-search gains, on the
+    *nominal* plant, over the profiles of ``etc_step``, ``etc_tracking`` and
+    ``etc_stiction``; the cost is the sum of each scenario's key numbers over
+    their limits, with a penalty for every failed verdict). Like the SMC, the PID
+    knows only :class:`~ecu.nominal.EtcNominal`.
     """
 
-    kp: float = 300.0
-    ki: float = 600.0
-    kd: float = 2.5
+    kp: float = 300.8
+    ki: float = 606.4
+    kd: float = 2.597
+    friction_share: float = 0.7044
+    """Share of the nominal Coulomb level fed forward, in the direction of the motion asked for."""
+    k_friction: float = 8.0
+    """k of sgn_k(ẋ_r + C_f·e) in the friction feed-forward, s/rad."""
+    c_friction: float = 51.35
+    """C_f, 1/s: the error's weight in the direction of the friction feed-forward."""
+    rate_share: float = 1.0
+    """Weight of the setpoint-rate feed-forward (back EMF and viscous friction at ẋ_r)."""
     integrator_deadband_deg: float = 0.03
     """No integration while |e| is below this (no stick-slip hunting at the held angle)."""
     integrator_limit_v: float = 6.0
@@ -149,6 +259,85 @@ class EtcPidGains:
                           ki=base.ki * ratio**-0.75)
         values.update(overrides)
         return replace(base, **values)
+
+
+class _Reference:
+    """x_r and ẋ_r from the setpoint stream (both controllers): ramp samples and steps.
+
+    A change is a ramp sample if its rate (the change over the interval since
+    the previous change, at most ``hold_max_s`` earlier) is below
+    ``rate_max`` (a share of the nominal plate's no-load speed: no scenario's
+    ramp rate enters); otherwise, and for the first change after a hold, a step.
+    A ramp sample is extrapolated at the estimated rate for as long as the
+    interval that brought it (one frame) plus ``extra_s``; if no new value has
+    come by then the ramp has ended and x_r is the last value (at most one
+    frame's move past the target). A change that arrives less than two frames
+    after the previous one spans one frame of the sender's clock: its rate is
+    the change over one frame, whatever the arrival jitter (on a real bus a
+    frame delayed 5 ms and the next on time would otherwise read as half and
+    twice the ramp's rate); a longer interval counts its whole frames.
+    """
+
+    def __init__(self, period_s: float, rate_max: float, extra_s: float, hold_max_s: float = 0.03,
+                 start_share: float = 0.0, frame_s: float = 0.01) -> None:
+        self.period = period_s
+        self.rate_max = rate_max
+        self.start_share = start_share
+        self.frame_steps = max(round(frame_s / period_s), 1)
+        self.extra_steps = max(round(extra_s / period_s), 0)
+        self.hold_max_steps = max(round(hold_max_s / period_s), 1)
+        self.reset()
+
+    def reset(self) -> None:
+        self.setpoint = math.nan
+        self.rate = 0.0
+        self.ramp_rate = 0.0
+        self.since_change = 0
+        self.hold_steps = 0
+        self.ramp_samples = 0
+
+    def update(self, setpoint: float) -> tuple[float, float]:
+        period = self.period
+        last = self.setpoint
+        if setpoint != last:
+            jump = setpoint - last
+            steps = self.since_change
+            frame = self.frame_steps
+            if steps and steps < 2 * frame:  # one frame of the sender's clock, whatever the arrival jitter
+                rate = jump / (frame * period)
+            else:  # frames lost on the way (or a pause): the interval's whole frames
+                rate = jump / (round(steps / frame) * frame * period) if steps else math.inf
+            if steps and steps <= self.hold_max_steps and -self.rate_max < rate < self.rate_max:
+                ramp_rate = self.ramp_rate
+                if self.ramp_samples and rate * ramp_rate > 0.0 and (
+                        RAMP_END_SHARE * ramp_rate < rate < ramp_rate / RAMP_END_SHARE
+                        or ramp_rate / RAMP_END_SHARE < rate < RAMP_END_SHARE * ramp_rate):
+                    self.ramp_rate += 0.5 * (rate - ramp_rate)  # the same ramp: smooth the frame jitter
+                elif self.ramp_samples:  # much slower (the ramp's last, partial frame) or reversed: take it
+                    self.ramp_rate = rate
+                else:  # the second sample of a ramp: its first real rate, nothing to smooth
+                    self.ramp_rate = rate
+                    self.ramp_samples = 1
+            elif steps > self.hold_max_steps and self.start_share > 0.0 and -self.rate_max < (
+                    jump / (self.frame_steps * period)) < self.rate_max:
+                # the first change after a hold: a step or the first sample of a ramp that began one
+                # frame ago; hedge with ``start_share`` of that ramp's rate (confirmed or dropped
+                # by the next frame)
+                self.ramp_rate = self.start_share * jump / (self.frame_steps * period)
+                self.ramp_samples = 0
+                steps = self.frame_steps
+            else:  # a step, or the first change after a hold (a ramp is known from its second sample)
+                self.ramp_rate = 0.0
+                self.ramp_samples = 0
+            self.hold_steps = min(steps + self.extra_steps, self.hold_max_steps)
+            self.setpoint = setpoint
+            self.since_change = 0
+        since = self.since_change = self.since_change + 1
+        if since > self.hold_steps:  # no new sample within a frame: the ramp has ended
+            self.rate = 0.0
+            return setpoint, 0.0
+        rate = self.rate = self.ramp_rate
+        return setpoint + rate * (since - 1) * period, rate
 
 
 class _PlateModel:
@@ -246,9 +435,16 @@ class EtcSlidingModeController:
     1. First layer (44)–(46): s_w = ė + φ(e), desired acceleration
        ẍ_d = ẍ_r − φ'(e)·ė − M1·sgn_k(s_w) − q·s_w, which is (66) with the w
        of (67) (ë = −ξ1·ė − ξ2·e + w collapses to ṡ_w = −M1·sgn_k(s_w), the
-       ξ's cancel), plus a proportional reaching term. While the plate is
-       stuck outside the hold band (the stiction region R_s of (42)) β grows
-       until it breaks away.
+       ξ's cancel), plus a proportional reaching term. In the stiction region
+       R_s of (42), judged on sample means: a plate whose 8 ms mean angle has
+       rested within the hold band for 8 ms is *held* (the demand is the
+       nominal spring-and-preload current, no sensor noise reaches the
+       voltage) until the mean error of the hold leaves the verdict band by
+       two standard deviations of that mean; inside the band M1 is smaller
+       (``m1_rest``: the speed estimate's noise must not shake the plate);
+       outside it (on the filtered error ē) and not approaching the target,
+       β_s grows (from half the nominal Coulomb level in the direction asked
+       for) until the plate breaks away.
     2. The current that produces ẍ_d on (64), the friction-compensating z_fl
        of (65)–(66): z_fl = [ẍ_d − a12·a21·(x − x0) − a22·ẋ − d
        + a12·κ·sgn_k(x − x0) + a12·μ·sgn_k(ẋ)]/(a12·a23), clipped to the
@@ -280,7 +476,9 @@ class EtcSlidingModeController:
         self.offset = g.braking / (2.0 * g.c1)
         self.two_braking = 2.0 * g.braking
         self.m1 = g.m1 * TWO_OVER_PI
+        self.m1_near = (g.m1_near if g.m1_near > 0.0 else g.m1) * TWO_OVER_PI
         self.reach = g.reach
+        self.m1_rest = g.m1_rest * TWO_OVER_PI
         self.k_surface = g.k_surface
         self.friction = g.friction_share * self.model.coulomb * TWO_OVER_PI
         self.k_friction = g.k_friction
@@ -288,13 +486,29 @@ class EtcSlidingModeController:
         self.k_preload = g.k_preload
         self.escape_step = g.escape_rate * self.timing.period_s
         self.hold_band = g.hold_band_deg * DEG
+        self.release_band = g.release_band_deg * DEG
+        self.error_gain = 1.0 - math.exp(-self.timing.period_s / g.error_filter_s)
         self.stuck_speed = g.stuck_speed
+        self.breakaway_decay = g.breakaway_decay
+        self.escape_window = g.escape_window_deg * DEG
+        self.motion_band = g.motion_band_deg * DEG
+        self.hold_speed = g.hold_speed
+        self.hold_min_steps = max(round(g.hold_judge_s / self.timing.period_s), 1)
+        self.hold_early_steps = max(round(g.hold_early_judge_s / self.timing.period_s), 1)
+        self.release_sigmas = g.release_sigmas
+        self.hold_window_steps = max(round(g.hold_window_s / self.timing.period_s), self.hold_min_steps)
+        self.breakaway_speed = g.breakaway_speed
+        self.stiction_level = g.stiction_share * self.model.coulomb
+        self.motion_steps = max(round(g.motion_window_s / self.timing.period_s), 1)
+        self.rest_steps = max(round(g.rest_window_s / self.timing.period_s), 1)
+        self.rest_band = g.rest_band_deg * DEG * self.rest_steps
+        self.rest_hold_band = g.rest_hold_band_deg * DEG
         self.current_pole = g.current_pole
         self.disturbance_share = g.disturbance_share
-        self.ramp_jump = g.ramp_jump_deg * DEG
-        period = self.timing.period_s
-        self.ramp_hold_extra_steps = max(round(g.ramp_hold_extra_s / period), 0)
-        self.ramp_hold_max_steps = max(round(0.03 / period), 1)
+        self.reference = _Reference(self.timing.period_s,
+                                    g.ramp_speed_share * self.model.supply / self.model.back_emf,
+                                    g.ramp_hold_extra_s, start_share=g.ramp_start_share,
+                                    frame_s=g.setpoint_frame_s)
         self.position_gain = g.position_gain
         self._delay_key = -1
         self._delay_cache: dict[float, tuple[float, float]] = {}
@@ -318,58 +532,46 @@ class EtcSlidingModeController:
         """Latest plate speed estimate, rad/s."""
         return self.model.speed
 
+    def debug_values(self) -> tuple[float, float, float]:
+        """``(s_w, ẋ, d)`` of the last period, SI units.
+
+        ``s_w`` (rad/s): the first layer's sliding variable ė + φ(e) (44)–(46) that the
+        switching term −M1·sgn_k(s_w) acts on; ``ẋ`` (rad/s): the plate-speed estimate of
+        the observer (28)–(34); ``d`` (rad/s²): the observer's lumped disturbance
+        acceleration (the model error the law cancels; with the stiction escape β it
+        explains the current asked for).
+        """
+        return self.surface, self.model.speed, self.model.disturbance
+
     def reset(self) -> None:
         """Forget the state (after a fallback): the next step re-initializes from the sample."""
         self.model.reset()
         self.current_error = 0.0
         self.predicted_current = 0.0
         self.escape = 0.0
+        self.error_filtered = 0.0
+        self.holding = False
+        self.hold_current = 0.0
+        self.hold_target = 0.0
+        self.escape_sign = 0.0
+        self.current_filtered = 0.0
+        self._hold_mean = 0.0
+        self._hold_square = 0.0
+        self._hold_last = 0.0
+        self._hold_n = 0
+        self._last_xr = 0.0
+        self._ef_history = [0.0] * self.motion_steps
+        self._x_history = [0.0] * (2 * self.rest_steps)
+        self._x_index = 0
+        self._x_count = 0
+        self._rest_count = 0
+        self._x_new = 0.0
+        self._x_old = 0.0
+        self._ef_index = 0
+        self.demand_filtered = 0.0
         self.surface = 0.0
         self.current_demand = 0.0
-        self.setpoint = math.nan
-        self.setpoint_rate = 0.0
-        self._since_change = 0
-        self.ramp_rate = 0.0
-        self._hold_steps = 0
-        self._ramp_samples = 0
-
-    def _reference(self, setpoint: float) -> tuple[float, float]:
-        """x_r and ẋ_r from the setpoint stream: small changes are a ramp, large ones a step.
-
-        A ramp sample is extrapolated at the estimated rate for as long as the
-        interval that brought it (one frame) plus ``ramp_hold_extra_s``; if no
-        new value has come by then the ramp has ended and x_r is the last
-        value (at most one frame's move past the target, not a fixed hold).
-        """
-        period = self.timing.period_s
-        last = self.setpoint
-        if setpoint != last:
-            jump = setpoint - last
-            steps = self._since_change
-            if steps and -self.ramp_jump < jump < self.ramp_jump:
-                rate = jump / (steps * period)
-                if steps > self.ramp_hold_max_steps:
-                    # the first change after a hold: a small step or the start of a ramp; half
-                    # its mean rate (a gentle push that helps the plate break away)
-                    self.ramp_rate = 0.5 * rate
-                    self._ramp_samples = 0
-                elif self._ramp_samples:
-                    self.ramp_rate += 0.5 * (rate - self.ramp_rate)
-                else:  # the second sample of a ramp: its first real rate, nothing to smooth
-                    self.ramp_rate = rate
-                    self._ramp_samples = 1
-            else:  # a step
-                self.ramp_rate = 0.0
-                self._ramp_samples = 0
-            self._hold_steps = min(steps + self.ramp_hold_extra_steps, self.ramp_hold_max_steps)
-            self.setpoint = setpoint
-            self._since_change = 0
-        since = self._since_change = self._since_change + 1
-        if since > self._hold_steps:  # no new sample within a frame: the ramp has ended
-            self.setpoint_rate = 0.0
-            return setpoint, 0.0
-        rate = self.setpoint_rate = self.ramp_rate
-        return setpoint + rate * (since - 1) * period, rate
+        self.reference.reset()
 
     def step(self, position_deg: float, current_a: float, setpoint_deg: float,
              delay_s: float | None = None) -> float:
@@ -391,7 +593,14 @@ class EtcSlidingModeController:
             x -= (1.0 - self.position_gain) * m.observer.e_y
         d = self.delay
         if started:  # (17) on the current equation: measured minus predicted
-            self.current_error = current_a - self.predicted_current
+            predicted = self.predicted_current
+            if (-OPEN_BRIDGE_A < current_a < OPEN_BRIDGE_A
+                    and not -OPEN_BRIDGE_PREDICTED_A < predicted < OPEN_BRIDGE_PREDICTED_A):
+                # no current where the model expects some: the bridge is off (the plant's safe state after
+                # a command timeout), not a model error; (17) would wind the voltage up to the supply
+                self.current_error = 0.0
+            else:
+                self.current_error = current_a - predicted
         # prediction across the delay (the current under the voltage still applied)
         r = m.resistance
         back_emf = m.back_emf * v
@@ -408,7 +617,7 @@ class EtcSlidingModeController:
         # reference, clipped inside the stops
         ref_deg = setpoint_deg
         lo, hi = m.x_low, m.x_high
-        xr, xr_rate = self._reference(ref_deg * DEG)
+        xr, xr_rate = self.reference.update(ref_deg * DEG)
         if xr < lo:
             xr, xr_rate = lo, 0.0
         elif xr > hi:
@@ -430,25 +639,128 @@ class EtcSlidingModeController:
             slope = self.c1
         s_w = de + phi
         self.surface = s_w
-        # stiction escape: β grows while stuck outside the hold band (leave R_s of (42))
-        if -self.stuck_speed < v < self.stuck_speed and (e > self.hold_band or e < -self.hold_band):
-            escape = self.escape + (self.escape_step if e > 0.0 else -self.escape_step)
-            self.escape = escape if escape * e > 0.0 else 0.0
+        # the error the hold and the escape decide on: ē, filtered (no prediction: the plate at rest)
+        ef = self.error_filtered
+        if started:
+            # a known change of the reference moves ē at once (the filter is for the sensor noise)
+            ef += self._last_xr - xr
+            ef += self.error_gain * (x - xr - ef)
         else:
+            ef = x - xr
+        self.error_filtered = ef
+        self._last_xr = xr
+        # at rest: ē has moved less than the motion band over the last ``motion_steps`` periods
+        # (the speed estimate alone cannot tell: its noise is as large as a 0.2 deg step's speed)
+        hist = self._ef_history
+        k = self._ef_index
+        moved = ef - hist[k]
+        hist[k] = ef
+        self._ef_index = k + 1 if k + 1 < len(hist) else 0
+        self.current_filtered += self.error_gain * (current_a - self.current_filtered)
+        # sums of the measured angle over the last ``rest_steps`` samples and over the ones before
+        xh = self._x_history
+        j = self._x_index
+        n_rest = self.rest_steps
+        j_mid = j - n_rest if j >= n_rest else j + n_rest
+        x_mid = xh[j_mid]
+        self._x_new += x - x_mid
+        self._x_old += x_mid - xh[j]
+        xh[j] = x
+        self._x_index = j + 1 if j + 1 < len(xh) else 0
+        if self._x_count < len(xh):
+            self._x_count += 1
+        rest_mean = self._x_new / n_rest - xr
+        if (self._x_count >= len(xh) and -self.rest_band < self._x_new - self._x_old < self.rest_band
+                and -self.rest_hold_band < rest_mean < self.rest_hold_band):
+            self._rest_count += 1
+        else:
+            self._rest_count = 0
+        # for a whole window in a row (a single window pair also matches at the turning point of a bounce)
+        at_rest = self._rest_count >= n_rest
+        stuck = (-self.motion_band < moved < self.motion_band
+                 and -self.stuck_speed < v < self.stuck_speed and started)
+        if self.holding:
+            # the plate at rest: the mean of the samples since the hold began is its error (σ/√n)
+            n = self._hold_n
+            if n < self.hold_window_steps:
+                n += 1
+                self._hold_n = n
+            err = x - xr
+            mean = self._hold_mean = self._hold_mean + (err - self._hold_mean) / n
+            step_err = err - self._hold_last
+            self._hold_last = err
+            # the sensor noise's variance from successive differences (a move of the plate counts once)
+            noise_var = self._hold_square = self._hold_square + (0.5 * step_err * step_err - self._hold_square) / n
+            # a mean of a few samples is still noise: the band doubles before the hold is judged; after,
+            # the plate is released only when its mean is outside the band by ``release_sigmas`` of the
+            # mean's own noise (the sample variance of the held plate is the sensors' noise; the running
+            # mean over the window counts as 2·n − 1 samples)
+            if n >= self.hold_min_steps:
+                count = n if n < self.hold_window_steps else 2 * n - 1
+                band = self.release_band + self.release_sigmas * math.sqrt(noise_var / count)
+            elif n >= self.hold_early_steps:
+                band = 2.0 * self.release_band
+            else:
+                band = math.inf
+            if (xr != self.hold_target or mean > band or mean < -band
+                    or ef > self.escape_window or ef < -self.escape_window):
+                self.holding = False
+        elif (stuck and xr_rate == 0.0 and -self.hold_speed < v < self.hold_speed and at_rest):
+            self.holding = True
+            self._hold_mean = x - xr
+            self._hold_square = 0.0
+            self._hold_last = x - xr
+            self._hold_n = 1
+            # the nominal current that balances spring and preload here: inside the true
+            # static-friction band for every plate whose K_t, spring and preload errors leave it so
+            dev_h = x - m.x0
+            self.hold_current = (-m.spring * dev_h
+                                 + self.preload_term * math.atan(self.k_preload * dev_h)) / m.gain
+            self.hold_target = xr
             self.escape = 0.0
-        accel_d = (-slope * de - self.m1 * math.atan(self.k_surface * s_w)
-                   - self.reach * s_w - self.escape)
-        # (65)-(66): the current that gives accel_d on the nominal model
-        dev = xp - x0
-        z_fl = (accel_d - m.spring * dev - m.viscous * vp - m.disturbance
-                + self.preload_term * math.atan(self.k_preload * dev)
-                + self.friction * math.atan(self.k_friction * vp)) / m.gain
+        if self.holding:  # static friction holds the plate: keep the current, pass no noise on
+            z_fl = self.hold_current
+        else:
+            # stiction escape: β of (46) grows while the plate near the target rests outside the
+            # hold band (the stiction region R_s of (42)); it decays once the plate moves and ends
+            # when ē changes sign (no wind-up, no hunting)
+            escape = self.escape
+            raw = x - xr
+            # broken away: ē fell by more than the motion band over the window (the speed estimate
+            # cannot tell: its model's friction is not the plate's)
+            approach = moved if ef < 0.0 else -moved
+            if escape * raw < 0.0 or ef * self.escape_sign < 0.0:
+                escape = 0.0  # past the target: the plate has broken away
+            friction = self.friction * math.atan(self.k_friction * vp)
+            if -self.escape_window < ef < self.escape_window and (ef > self.hold_band or ef < -self.hold_band):
+                if approach < self.motion_band:
+                    escape += self.escape_step if ef > 0.0 else -self.escape_step
+                    # at rest the Coulomb term of (66) acts against the motion asked for (sgn ẋ = 0
+                    # says nothing): the least friction of a plate, ``stiction_share`` of nominal
+                    friction = self.stiction_level if ef < 0.0 else -self.stiction_level
+                else:
+                    escape *= self.breakaway_decay
+            else:
+                escape = 0.0
+            self.escape = escape
+            self.escape_sign = 1.0 if ef > 0.0 else -1.0
+            if xr_rate == 0.0 and -self.escape_window < ef < self.escape_window:
+                m1 = self.m1_rest if -self.hold_band < ef < self.hold_band else self.m1_near
+            else:
+                m1 = self.m1
+            accel_d = (-slope * de - m1 * math.atan(self.k_surface * s_w)
+                       - self.reach * s_w - self.escape)
+            # (65)-(66): the current that gives accel_d on the nominal model
+            dev = xp - x0
+            z_fl = (accel_d - m.spring * dev - m.viscous * vp - m.disturbance
+                    + self.preload_term * math.atan(self.k_preload * dev) + friction) / m.gain
         lim = m.current_limit
         if z_fl > lim:
             z_fl = lim
         elif z_fl < -lim:
             z_fl = -lim
         self.current_demand = z_fl
+        self.demand_filtered += self.error_gain * (z_fl - self.demand_filtered)
         # second layer (67) in discrete time: equivalent control on s_z = z − z_fl
         back_emf_p = m.back_emf * vp
         target = z_fl + self.current_pole * (z_d - z_fl) - self.disturbance_share * self.current_error
@@ -466,13 +778,17 @@ class EtcSlidingModeController:
 
 
 class EtcPidController:
-    """PID baseline on the same inputs as :class:`EtcSlidingModeController`.
+    """PID baseline with friction and setpoint-rate feed-forward, on the same inputs as the SMC.
 
-    ``u = R·z_ff + Kp·e + Ki·∫e − Kd·ẋ`` with ``e = x_r − x``, ẋ from the same
-    speed observer (28)–(34), ``z_ff`` the nominal current that holds the plate
-    against the spring and the limp-home preload; the integrator is frozen
-    while the voltage saturates in its direction (anti-windup) and inside a
-    small dead band; the output saturates at ±supply.
+    ``u = R·(z_s + z_c) + k_e·ẋ_r + Kp·e + Ki·∫e − Kd·(ẋ − ẋ_r)`` with ``e = x_r − x``,
+    ẋ from the same speed observer (28)–(34), x_r and ẋ_r from the same setpoint
+    stream handling as the SMC; feed-forwards on the nominal model (63):
+    ``z_s`` the current that holds the plate against the spring and the
+    limp-home preload, ``z_c = share·μ̄·a12/(a12·a23)·sgn_k(ẋ_r + C_f·e)`` the
+    Coulomb friction in the direction of the motion asked for, and
+    ``k_e·ẋ_r`` the back EMF plus the viscous friction at the setpoint rate.
+    The integrator is frozen while the voltage saturates in its direction
+    (anti-windup) and inside a small dead band; the output saturates at ±supply.
     """
 
     def __init__(self, nominal: EtcNominal | None = None, timing: EtcTiming | None = None,
@@ -481,21 +797,36 @@ class EtcPidController:
         self.timing = timing or EtcTiming()
         self.gains = gains or EtcPidGains.for_period(self.timing.period_s)
         g = self.gains
-        self.model = _PlateModel(self.nominal, self.timing, g.observer_pole, False)
+        m = self.model = _PlateModel(self.nominal, self.timing, g.observer_pole, False)
         self.kp, self.kd = g.kp, g.kd
         self.ki_t = g.ki * self.timing.period_s
         self.deadband = g.integrator_deadband_deg * DEG
         self.i_limit = g.integrator_limit_v
         self.k_preload = 1.0 / (0.2 * DEG)
+        self.friction_v = g.friction_share * m.coulomb / m.gain * m.resistance * TWO_OVER_PI
+        self.k_friction = g.k_friction
+        self.c_friction = g.c_friction
+        self.rate_v = g.rate_share * (m.back_emf - m.viscous / m.gain * m.resistance)
+        self.reference = _Reference(self.timing.period_s,
+                                    RAMP_SPEED_SHARE * m.supply / m.back_emf,
+                                    RAMP_HOLD_EXTRA_S, start_share=RAMP_START_SHARE,
+                                    frame_s=SETPOINT_FRAME_S)
         self.reset()
 
     @property
     def speed_estimate(self) -> float:
         return self.model.speed
 
+    def debug_values(self) -> tuple[float, float, float]:
+        """``(e, ẋ, I)``: the tracking error x_r − x (rad; the PID has no sliding variable, e is what
+        its gains act on), the plate-speed estimate (rad/s) and the integrator state (V)."""
+        return self.error, self.model.speed, self.integral
+
     def reset(self) -> None:
         self.model.reset()
+        self.reference.reset()
         self.integral = 0.0
+        self.error = 0.0
         self.setpoint = math.nan
         self.current_demand = 0.0
 
@@ -505,14 +836,19 @@ class EtcPidController:
         m = self.model
         x = position_deg * DEG
         v = m.observe(x, current_a)
-        ref = min(max(setpoint_deg * DEG, m.x_low), m.x_high)
+        ref, ref_rate = self.reference.update(setpoint_deg * DEG)
+        if ref < m.x_low:
+            ref, ref_rate = m.x_low, 0.0
+        elif ref > m.x_high:
+            ref, ref_rate = m.x_high, 0.0
         self.setpoint = ref
-        e = ref - x
+        e = self.error = ref - x
         dev = x - m.x0
         z_ff = (-m.spring * dev
                 + m.preload * TWO_OVER_PI * math.atan(self.k_preload * dev)) / m.gain
         self.current_demand = z_ff
-        u = m.resistance * z_ff + self.kp * e + self.integral - self.kd * v
+        u = (m.resistance * z_ff + self.friction_v * math.atan(self.k_friction * (ref_rate + self.c_friction * e))
+             + self.rate_v * ref_rate + self.kp * e + self.integral - self.kd * (v - ref_rate))
         supply = m.supply
         if (e > self.deadband and u < supply) or (e < -self.deadband and u > -supply):
             integral = self.integral + self.ki_t * e

@@ -26,6 +26,7 @@ from typing import Any, Final
 from canhil.codec import Network, RxMonitor, default_network
 from canhil.errors import UserError
 from canhil.node import NS_PER_S, Node
+from ecu.debug import SOURCE_NONE, layout, to_raw
 from ecu.etc_controller import (
     EtcPidController,
     EtcPidGains,
@@ -76,7 +77,15 @@ def _apply(obj: Any, params: dict[str, float]) -> tuple[Any, dict[str, float]]:
     typed: dict[str, Any] = {}
     for key, value in mine.items():
         current = getattr(obj, key)
-        typed[key] = bool(value) if isinstance(current, bool) else value
+        if isinstance(current, bool):
+            typed[key] = bool(value)
+        elif isinstance(current, int):
+            # a count (frames, periods): --param gives floats
+            if not float(value).is_integer():
+                raise UserError(f"parameter {key}={value:g}: {type(obj).__name__}.{key} counts, a whole number")
+            typed[key] = int(value)
+        else:
+            typed[key] = float(value)
     return replace(obj, **typed), rest
 
 
@@ -126,9 +135,16 @@ class EcuNode(Node):
                           "ThrottleRateEstimate": 0.0}
         self.monitors: dict[str, RxMonitor] = {}
         self._required_monitors: tuple[RxMonitor, ...] = ()
+        self.diagnostics: Any = None
+        """The UDS server (:func:`ecu.diagnostics.attach_diagnostics`), if any: it runs in its own
+        tasks, so the control task does not look at it."""
         self.every(period_s, self._run, phase_s=phase_s, name=f"{self.loop}_loop")
         self.transmit("ECU_Status", self._status, phase_s=status_phase_s)
         self.transmit("ECU_Estimates", self._estimates, phase_s=status_phase_s)
+        self._debug_source, self._debug_scales = layout(self.loop, controller)
+        self._debug_frame: dict[str, float] = {"Source": float(SOURCE_NONE)}
+        if "ECU_Debug" in self.network.messages:
+            self.transmit("ECU_Debug", self._debug, phase_s=status_phase_s)
 
     # -- inputs and faults ----------------------------------------------------
 
@@ -136,7 +152,8 @@ class EcuNode(Node):
         monitor = self.on(message)
         self.monitors[message] = monitor
         c = monitor.errors
-        self._error_marks[message] = (c["crc"] + c["dlc"], c["counter_repeated"] + c["counter_skipped"])
+        self._error_marks[message] = (c["crc"] + c["dlc"],
+                                      c["counter_repeated"] + c["counter_skipped"] + c["counter_jump"])
         self._rejected_marks[message] = monitor.rejected
         return monitor
 
@@ -144,7 +161,7 @@ class EcuNode(Node):
         """Raise ``FaultCrc`` / ``FaultCounter`` for the errors ``monitor`` counted since the last look."""
         name = monitor.codec.name
         c = monitor.errors
-        crc, counter = c["crc"] + c["dlc"], c["counter_repeated"] + c["counter_skipped"]
+        crc, counter = c["crc"] + c["dlc"], c["counter_repeated"] + c["counter_skipped"] + c["counter_jump"]
         crc0, counter0 = self._error_marks[name]
         if crc > crc0:
             self.faults["FaultCrc"] = 1
@@ -245,6 +262,25 @@ class EcuNode(Node):
 
     def _estimates(self, t_ns: int) -> dict[str, float]:
         return {k: (v if math.isfinite(v) else 0.0) for k, v in self.estimates.items()}
+
+    def _debug(self, t_ns: int) -> dict[str, float]:
+        """``ECU_Debug``: the controller's ``debug_values()`` (s and two estimator states, SI),
+        in its layout's counts (:mod:`ecu.debug`); not available (NaN, ``Source`` NONE) for a
+        controller without it."""
+        frame = self._debug_frame
+        controller: Any = getattr(self, "controller", None)
+        source = getattr(controller, "debug_values", None)
+        if source is None or self._debug_source == SOURCE_NONE:
+            frame["Source"] = float(SOURCE_NONE)
+            values: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+        else:
+            frame["Source"] = float(self._debug_source)
+            values = source()
+        scales = self._debug_scales
+        frame["DebugSurface"] = to_raw(values[0], scales[0])
+        frame["DebugState1"] = to_raw(values[1], scales[1])
+        frame["DebugState2"] = to_raw(values[2], scales[2])
+        return frame
 
 
 class EtcEcuNode(EcuNode):

@@ -189,6 +189,8 @@ class PtaNominal:
     vent_target_deg: float = 7.0
     angle_noise_deg: float = 0.2
     """Position sensor noise σ."""
+    hold_leak_per_s: float = 0.01
+    """HOLD drift towards the vent angle, θ̇ = k·(θ_vent − θ) at rest: the chamber's leak, 1/s."""
     process_noise: float = 5000.0
     """Kalman filter white-acceleration spectral density, (deg/s²)²·s **[ecu]**."""
     min_angle_deg: float = 7.0

@@ -30,6 +30,55 @@ RPM_TO_RAD_S: Final = 2.0 * math.pi / 60.0
 KMH_TO_M_S: Final = 1.0 / 3.6
 
 
+class VehicleSlope:
+    """Exponentially weighted least-squares line through the vehicle-speed samples (§2.2).
+
+    The slope is the acceleration V̇ of the vehicle equation m·V̇ = F_d − c·V², the
+    minimum-variance estimate for a force that is constant over the memory ``tau_s``;
+    :meth:`restart` forgets everything (an expanding window from there: after n samples
+    the slope's noise is σ_V·(12/n³)^½/T). Times are kept relative to the latest sample,
+    so the sums stay bounded.
+    """
+
+    def __init__(self, period_s: float, tau_s: float) -> None:
+        self.period_s = period_s
+        self.decay = math.exp(-period_s / tau_s) if tau_s > 0.0 else 1.0
+        self.restart()
+
+    def restart(self) -> None:
+        self.s0 = 0.0
+        self.s1 = 0.0
+        self.s2 = 0.0
+        self.sv = 0.0
+        self.stv = 0.0
+        self.count = 0
+
+    def update(self, v: float) -> None:
+        """Take a sample one period after the previous one."""
+        t, q = self.period_s, self.decay
+        s0, s1 = self.s0, self.s1
+        # shift the time origin to the new sample (the old ones are at −T and earlier)
+        self.s2 = q * (self.s2 - 2.0 * t * s1 + t * t * s0)
+        self.s1 = q * (s1 - t * s0)
+        self.stv = q * (self.stv - t * self.sv)
+        self.s0 = q * s0 + 1.0
+        self.sv = q * self.sv + v
+        self.count += 1
+
+    @property
+    def slope(self) -> float:
+        """V̇ of the fitted line (0 with fewer than 3 samples)."""
+        den = self.s0 * self.s2 - self.s1 * self.s1
+        if self.count < 3 or den <= 0.0:
+            return 0.0
+        return (self.s0 * self.stv - self.s1 * self.sv) / den
+
+    @property
+    def value(self) -> float:
+        """V of the fitted line at the latest sample."""
+        return (self.sv - self.slope * self.s1) / self.s0 if self.s0 > 0.0 else 0.0
+
+
 class WheelForceEstimator:
     """Tire force from the discrete disturbance estimator (17) on the wheel equation.
 
@@ -59,6 +108,22 @@ class WheelForceEstimator:
       wheel damping and of the twist drift, and gives the torque-map correction
       used in B̂.
 
+    **Hold** (the torque equation not trusted: the fuel-cut band at the rev limit, where the
+    ECU's closed-throttle torque differs from the engine's by 43 N·m at torque scale 6, or a
+    pedal step): the twist drifts with a radius error (≈ 50 kN/s at the rev limit for 3 %)
+    and the map is unknown, so the estimate is the vehicle equation alone, through the
+    exponentially weighted line fit of the undriven-wheel speed (:class:`VehicleSlope`), the
+    minimum-variance estimate of a constant force. The fit restarts where the force has just
+    changed: at a spin-up (the controller's reaching phase) or, while held, at a step of the
+    shaft-equation force. Its error is the mass and drag error of the box (a car 25 % heavier
+    than the ECU's reads 20 % low) plus σ_V·(12/(n(n²−1)))^½·m/T after n samples. After the
+    hold the vehicle bias of before it is restored and the offset restarts from the torque
+    equation.
+
+    While the wheel is faster than the car (traction slip > 0) the tire drives it: the
+    published estimate is clipped at 0, and a hold that starts below 0 starts at 0 (right
+    after a μ drop the routes can briefly say otherwise).
+
     Without the driven-wheel speed the shaft part is off (w = n/K_g: the slow
     model (49)); without the undriven wheel speed the bias is frozen.
 
@@ -79,12 +144,39 @@ class WheelForceEstimator:
         peak torque) stops the torque equation's update for that period.
     rev_margin_rpm
         The torque equation is not used above ``rev_limit_rpm`` minus this.
+    drift_tau_s
+        Time constant of the type-2 offset loop (offset and a drift per rad of wheel angle,
+        so the twist drift of a radius error, ∝ w, is followed without lag); 0: the
+        first-order offset of ``tau_s``.
+    vehicle_weight
+        Share of the vehicle-equation correction in the estimate and in B̂ while the torque
+        equation is trusted.
+    min_wheel_speed_rad_s
+        Floor of w in the drift loop's gain.
+    hold_untrusted
+        Hold the blend while the torque equation is not trusted, the vehicle correction then
+        carrying the estimate with weight 1; back in the trusted range the offset restarts
+        from the torque equation.
+    inertia_uncertainty, inertia_trust_share
+        When the first is > 0, the torque equation is also distrusted while that share of
+        its inertial term exceeds ``inertia_trust_share`` of the force (a spin-up).
+    hold_follow_s
+        For this long after a hold starts, the blend still follows the twist (with the
+        learned drift) before it is frozen.
+    hold_tau_s, hold_restore_bias, hold_fit_tau_s, hold_fit_min, hold_jump_n, hold_scale
+        The hold (see :class:`TractionSmcGains` of the same names).
     """
 
     def __init__(self, nominal: TractionNominal, torque_map: TorqueMap, period_s: float,
                  tau_s: float = 0.1, vehicle_tau_s: float = 0.1, bias_tau_s: float = 0.1,
                  output_tau_s: float = 0.0, torque_step_share: float = 0.08,
-                 rev_margin_rpm: float = 50.0) -> None:
+                 rev_margin_rpm: float = 50.0, drift_tau_s: float = 0.0,
+                 vehicle_weight: float = 1.0, min_wheel_speed_rad_s: float = 5.0,
+                 hold_untrusted: bool = False, inertia_uncertainty: float = 0.0,
+                 inertia_trust_share: float = 0.1, hold_follow_s: float = 0.0,
+                 hold_tau_s: float = 0.0, hold_restore_bias: bool = False,
+                 hold_fit_tau_s: float = 0.0, hold_fit_min: int = 5,
+                 hold_jump_n: float = 0.0, hold_scale: bool = False) -> None:
         self.nominal = nominal
         self.torque_map = torque_map
         self.period_s = period_s
@@ -102,7 +194,25 @@ class WheelForceEstimator:
         peak = max((max(row) for row in torque_map.table), default=1.0)
         self.torque_step = torque_step_share * max(peak, 1.0)
         self.offset_gain = -math.expm1(-period_s / tau_s)
+        # type-2 offset loop: e'' + (2/τ_d)·e' + (1/τ_d²)·e = 0 for a drift rate ∝ w
+        self.drift_tau_s = drift_tau_s
+        self.drift_p = 2.0 * period_s / drift_tau_s if drift_tau_s > 0.0 else 0.0
+        self.drift_i = period_s / drift_tau_s**2 if drift_tau_s > 0.0 else 0.0
+        self.min_wheel_speed = min_wheel_speed_rad_s
+        self.vehicle_weight = vehicle_weight
+        self.hold_untrusted = hold_untrusted
+        self.inertia_uncertainty = inertia_uncertainty
+        self.inertia_trust_share = inertia_trust_share
+        self.hold_follow_s = hold_follow_s
+        self.clamp_traction = True
         self.vehicle_gain = -math.expm1(-period_s / vehicle_tau_s)
+        self.hold_gain = -math.expm1(-period_s / hold_tau_s) if hold_tau_s > 0.0 else 0.0
+        self.hold_restore_bias = hold_restore_bias
+        self.hold_fit = VehicleSlope(period_s, hold_fit_tau_s) if hold_fit_tau_s > 0.0 else None
+        self.hold_recent_s = 0.2
+        self.hold_fit_min = hold_fit_min
+        self.hold_jump_n = hold_jump_n
+        self.hold_scale = hold_scale
         self.bias_gain = -math.expm1(-period_s / bias_tau_s)
         self.output_gain = -math.expm1(-period_s / output_tau_s) if output_tau_s > 0.0 else 1.0
         self.multiplier_slow = LowPass(vehicle_tau_s, period_s)
@@ -120,6 +230,13 @@ class WheelForceEstimator:
         self._u_mean = 1.0
         self.twist = 0.0
         self.offset = 0.0
+        self.drift = 0.0
+        self.holding = False
+        self.held_s = 0.0
+        self._bias_saved = 0.0
+        self._lag_saved = 0.0
+        self._hold_ratio = 1.0
+        self._ratios = [1.0, 1.0, 1.0]
         self._offset_ready = False
         self.vehicle_lag = 0.0
         self.bias = 0.0
@@ -127,6 +244,7 @@ class WheelForceEstimator:
         self.raw = 0.0
         self.torque_force = 0.0
         self.shaft_force = 0.0
+        self._shaft_force_prev = 0.0
         self.trusted = False
         self._force = 0.0
         self.multiplier_slow.value = 1.0
@@ -139,13 +257,13 @@ class WheelForceEstimator:
     @property
     def unfiltered(self) -> float:
         """The blend plus the vehicle-equation correction (before the output filter), N."""
-        return self.blend + self.bias
+        return self.blend + self.vehicle_weight * self.bias
 
     @property
     def torque_correction(self) -> float:
-        """Torque-map error implied by the bias, N·m (ΔT = bias·r_e/(K_g·ū))."""
+        """Torque-map error implied by the applied bias, N·m (ΔT = w_v·bias·r_e/(K_g·ū))."""
         u = self.multiplier_slow.value
-        return self.bias * self.radius / (self.gear * u) if u > 0.05 else 0.0
+        return self.vehicle_weight * self.bias * self.radius / (self.gear * u) if u > 0.05 else 0.0
 
     def update(self, engine_rpm: float, throttle_deg: float,
                vehicle_speed_m_s: float | None = None,
@@ -170,6 +288,12 @@ class WheelForceEstimator:
             self.torque_force = self.raw = torque_force
             trusted = (-self.torque_step < torque - self._torque_prev < self.torque_step
                        and engine_rpm < self.cut_rpm and self._rpm_prev < self.cut_rpm)
+            if self.inertia_uncertainty > 0.0:
+                # a strong engine acceleration (a spin-up): the inertia's spread alone makes
+                # the torque equation wrong by more than the trusted share of the force
+                inertial = self.engine_inertia_w * abs(we - we_prev) / (period * r)
+                trusted = trusted and (self.inertia_uncertainty * inertial
+                                       <= self.inertia_trust_share * max(abs(self._force), 200.0))
             self.trusted = trusted
             if wheel_speed_m_s is not None:
                 # shaft equation (17) on the driven wheel, the twist from the speeds
@@ -179,11 +303,58 @@ class WheelForceEstimator:
                 self._shaft_prev = shaft
             else:
                 shaft_force = 0.0
+            self._shaft_force_prev = self.shaft_force
             self.shaft_force = shaft_force
             if not self._offset_ready:
                 if trusted:
                     self.offset = torque_force - shaft_force
                     self._offset_ready = True
+            elif self.hold_untrusted and not trusted:
+                # neither the torque equation (fuel cut, pedal step) nor the twist (its drift
+                # grows with the speed of a spinning wheel) can be relied on: hold the blend,
+                # and let the vehicle equation's correction (weight 1 meanwhile) carry the force
+                if self.held_s < self.hold_follow_s:
+                    # at first the twist still follows a change of the force (its drift,
+                    # compensated as learned, stays small over a short time)
+                    self.offset += period * self.drift * w_mean
+                else:
+                    self.offset = self.blend - shaft_force
+                if not self.holding:
+                    self._bias_saved = self.bias
+                    self._lag_saved = self.vehicle_lag
+                    if self.hold_fit is None or self.hold_fit.count * period > self.hold_recent_s:
+                        self._save_ratio()
+                    if self.hold_fit is not None and self.hold_fit.count * period > self.hold_recent_s:
+                        self.hold_fit.restart()
+                elif (self.hold_fit is not None and self.hold_jump_n > 0.0
+                      and abs(shaft_force - self._shaft_force_prev - period * self.drift * w_mean)
+                      > self.hold_jump_n):
+                    # the shaft equation sees a step of the force within a sample (a surface
+                    # change while held): the line fit restarts there
+                    self.hold_fit.restart()
+                if (not self.holding and self.clamp_traction and self.blend < 0.0
+                        and wheel_speed_m_s is not None and vehicle_speed_m_s is not None
+                        and wheel_speed_m_s > vehicle_speed_m_s):
+                    # entering a hold with the wheel faster than the car (it drives it): F_d >= 0
+                    self.offset -= self.blend
+                self.holding = True
+                self.held_s += period
+            elif self.drift_tau_s > 0.0:
+                if self.holding and trusted:
+                    # back from a hold: restart from the torque equation (as at the start)
+                    if self.hold_restore_bias:
+                        self.bias = self._bias_saved
+                        self.vehicle_lag = self._lag_saved
+                    self.offset = torque_force - shaft_force - self.vehicle_weight * self.bias
+                    self.holding = False
+                    self.held_s = 0.0
+                # the twist integrates n/K_g − w with the ECU's radius: a radius error makes it
+                # drift at a rate ∝ w, which the offset follows with zero lag (type 2)
+                self.offset += period * self.drift * w_mean
+                if trusted:
+                    err = torque_force - shaft_force - self.offset
+                    self.offset += self.drift_p * err
+                    self.drift += self.drift_i * err / max(w_mean, self.min_wheel_speed)
             elif trusted:
                 self.offset += self.offset_gain * (torque_force - shaft_force - self.offset)
             if self._offset_ready:
@@ -192,9 +363,34 @@ class WheelForceEstimator:
                     v_prev = self._v_prev
                     force_v = self.mass * ((vehicle_speed_m_s - v_prev) / period
                                            + self.drag_per_mass * v_prev * v_prev)
-                    self.vehicle_lag += self.vehicle_gain * (force_v - blend - self.vehicle_lag)
-                    self.bias += self.bias_gain * (self.vehicle_lag - self.bias)
-                self._force += self.output_gain * (blend + self.bias - self._force)
+                    if self.holding and self.hold_gain > 0.0:
+                        self.vehicle_lag += self.hold_gain * (force_v - blend - self.vehicle_lag)
+                        self.bias += self.hold_gain * (self.vehicle_lag - self.bias)
+                    else:
+                        self.vehicle_lag += self.vehicle_gain * (force_v - blend - self.vehicle_lag)
+                        self.bias += self.bias_gain * (self.vehicle_lag - self.bias)
+                weight = 1.0 if self.holding else self.vehicle_weight
+                target = blend + weight * self.bias
+                if not self.holding:
+                    # the published estimate over the vehicle route (its mass and drag error as
+                    # the trusted torque route sees it), three periods old (before a step)
+                    vehicle_route = blend + self.bias
+                    ratio = (min(max(target / vehicle_route, 0.8), 1.25) if vehicle_route > 1000.0
+                             else 1.0)
+                    ratios = self._ratios
+                    ratios[0], ratios[1], ratios[2] = ratios[1], ratios[2], ratio
+                fit = self.hold_fit
+                if fit is not None and vehicle_speed_m_s is not None:
+                    fit.update(vehicle_speed_m_s)
+                    if self.holding and fit.count >= self.hold_fit_min:
+                        v_fit = fit.value
+                        target = self._hold_ratio * self.mass * (fit.slope + self.drag_per_mass * v_fit * v_fit)
+                self._force += self.output_gain * (target - self._force)
+                if (self.clamp_traction and wheel_speed_m_s is not None and vehicle_speed_m_s is not None
+                        and wheel_speed_m_s > vehicle_speed_m_s and self._force < 0.0):
+                    # the wheel is faster than the car: the tire drives it, F_d >= 0 whatever
+                    # the surface (the routes can say otherwise for a moment after a μ drop)
+                    self._force = 0.0
             self.multiplier_slow.update(self._u_mean)
         else:
             self.twist = 0.0
@@ -205,6 +401,18 @@ class WheelForceEstimator:
         self._torque_prev = torque
         self._torque = torque
         return self._force
+
+    def restart_fit(self) -> None:
+        """A force step is likely now (a spin-up): the vehicle line fit forgets the past."""
+        fit = self.hold_fit
+        if fit is not None and not self.holding and fit.count * self.period_s > self.hold_recent_s:
+            fit.restart()
+            self._save_ratio()
+
+    def _save_ratio(self) -> None:
+        """The vehicle route's ratio to the estimate so far (its mass and drag error, learned
+        where the torque route was trusted), to be carried into a hold."""
+        self._hold_ratio = self._ratios[0] if self.hold_scale else 1.0
 
     def applied(self, multiplier: float, delay_s: float = 0.0) -> None:
         """Record the multiplier computed from the latest samples: it acts from ``delay_s``
@@ -242,10 +450,25 @@ class TractionSmcGains:
     of the curve moves it by ≈ (∂F/∂σ)·M·T/V), and that scales with the surface like F."""
     alpha_min_n: float = 50.0
     beta: float = 1.0
-    """β = (B_max/B_min)^½; 1 because the torque map is corrected on line (see
-    :class:`WheelForceEstimator`), √1.5 for an uncorrected ±20 % map."""
+    """β = (B_max/B_min)^½ of γ = β·δ_A + (β − 1)·|Â| + M (§3.2). 1 by default: B̂ = ā3·T̂_e uses
+    the same map as the torque-equation force estimate, so a torque error scales F̂ and B̂ alike
+    and cancels in u_eq = −Â/B̂ (b̄2·F̂/B̂ = −r·F/(K_g·T_true)); what is left is the lumped
+    inertia (J_w ± 20 %, J_e ± 15 %: 7.43-10.29 kg·m² in 2nd gear, β = 1.177). In this sampled
+    loop a larger γ hurts: (β − 1)·|Â| (|Â| ≈ 50 rad/s² from b̄2·F̂ alone on snow) is twice M, so
+    u flips between u_min and 1 and the |Δu| activity verdict fails. Re-measured with the
+    line-fit hold, seed 0, the default vehicle and the 50 instances of ``canhil campaign
+    SCENARIO --instances 50 --controller smc --param beta=…`` (51 runs): β = 1 passes snow
+    51, wet 50, mu_jump 49; β = 1.05 49, 49, 47; β = 1.177 29, 36, 44 (19 of snow's 22
+    failures the activity verdict, the default vehicle among them). Re-measured with the spin gate
+    (``canhil campaign traction_snow traction_wet traction_mu_jump traction_dry --instances 50
+    --param beta=1.177``, seed 0, with the baselines): 26, 31, 41, 50 of 50 against 49, 49, 48, 50
+    with β = 1, the activity verdict failing on 22 snow and 18 wet instances. So β = 1."""
     delta_a: float = 0.0
-    """δ_A, rad/s²: bound on the error of Â."""
+    """δ_A, rad/s²: bound on the error of Â (the β·δ_A term of γ). The estimate's error of
+    10 % of F̂ is 5-9 rad/s² of Â; on the 51 runs above δ_A = 1 passes snow 49, wet 50,
+    mu_jump 49 and δ_A = 3 50, 50, 49 (0: 51, 50, 49), β = 1.177 with δ_A = 3 27, 31, 45:
+    never better than 0, so it stays 0 (M = 4 already exceeds the Â error the sliding
+    condition (54) needs at the band around the peak)."""
     force_tau_s: float = 0.02
     """Output filter of the force estimate (see :class:`WheelForceEstimator`)."""
     offset_tau_s: float = 0.1
@@ -253,6 +476,62 @@ class TractionSmcGains:
     vehicle_tau_s: float = 0.1
     bias_tau_s: float = 0.1
     """The two filters of the vehicle-equation bias correction."""
+    drift_tau_s: float = 0.1
+    """Time constant of the type-2 offset loop that follows the twist drift (0: first order)."""
+    vehicle_weight: float = 0.3
+    """Share of the vehicle-equation bias applied to the estimate and to B̂. The vehicle
+    equation is unbiased only for the ECU's mass and drag (the box: mass +0…+25 %, drag ±30 %),
+    the torque equation only for its torque map (±10 %); a campaign over the box
+    (``tools/traction_campaign.py``) has 0 (torque equation only) fail the force-estimate limit
+    on snow, 1 fail it on snow and wet for heavy cars, 0.3 pass both."""
+    hold_untrusted: bool = True
+    """While the torque equation is not trusted (the fuel-cut band, a pedal step) hold the
+    blend (at once: following the twist for a while with the learned drift, the estimator's
+    ``hold_follow_s``, did worse) and let the vehicle
+    equation carry the estimate alone (the line fit of ``hold_fit_tau_s``; without it the
+    vehicle correction with weight 1): on a wheel spinning at the rev limit neither the map
+    (the ECU's motoring torque differs from the engine's by 26 N·m at 6560 rpm: 360 N of tire
+    force) nor the twist (a radius error of 1.5 % drifts it by ≈ 23 kN/s at 100 rad/s) can be
+    relied on. traction_mu_jump's force-estimate verdict with the verdict's former fixed 0.1 s
+    window after a surface change and before the line fit: nominal vehicle 0.060 with the
+    hold, 0.159 without; default vehicle 0.209 with, 1.174 without (0.262 when the hold first
+    follows the twist for 0.1 s)."""
+    hold_tau_s: float = 0.0
+    """Time constant of both vehicle-route filters while held (0: ``vehicle_tau_s``, ``bias_tau_s``;
+    only used without the line fit, ``hold_fit_tau_s`` = 0)."""
+    hold_restore_bias: bool = True
+    """At the end of a hold, restore the vehicle-route bias of before it (the map and mass error
+    belong to the vehicle, not to the surface the hold crossed)."""
+    hold_fit_tau_s: float = 0.3
+    """Memory of the vehicle-speed line fit (:class:`VehicleSlope`) that carries the estimate
+    while held: F̂ = m·(V̇ + c/m·V²) of the fitted line, the minimum-variance route where the map
+    (fuel cut) and the twist (radius drift) are not known. 0: the held blend plus the filtered
+    vehicle correction instead. traction_mu_jump over the default vehicle and its 50 campaign
+    instances (seed 0, SMC only, the verdict's observability window): force-estimate verdict
+    passed by 49 of 51 with the fit, 18 without; the default vehicle 0.113, 0.122."""
+    hold_fit_min: int = 5
+    """Samples since a restart before the fit is used (fewer: the estimate keeps its value)."""
+    hold_jump_n: float = 2000.0
+    """While held, a step of the shaft-equation force beyond this within one period (after the
+    learned drift) restarts the fit: a surface change during the hold (a car already at the rev
+    limit on wet). The drift of a 3 % radius error is ≈ 500 N per period at the rev limit; the
+    wet → ice step ≈ 5 kN."""
+    restart_fit_on_reach: bool = True
+    """The fit restarts when the reaching phase starts (a spin-up: the force has just changed),
+    at most once per 0.2 s, and is then not restarted by the hold that follows."""
+    hold_scale: bool = False
+    """Scale the held fit by the published estimate's ratio to the vehicle route before the spin
+    (a mass error learned against the torque route). Measured: median force-estimate error over
+    those 51 runs 0.078 against 0.097, but 48 against 49 passed (a torque or radius error then
+    passes into the fit), so off."""
+    hold_follow_s: float = 0.0
+    """For this long after a hold starts the blend still follows the twist with the learned drift."""
+    inertia_uncertainty: float = 0.0
+    """Relative spread of the engine inertia by which the torque equation is distrusted during
+    a strong engine acceleration (0: off; 0.15 was tried: traction_dry then cuts needlessly on
+    12 of 32 vehicles)."""
+    rev_margin_rpm: float = 50.0
+    """The torque equation is not trusted above the rev limit minus this."""
     equivalent_tau_s: float = 0.0
     """Extra filter of the force used in Â (0: none; a lagging Â lets the slip drift)."""
     min_speed_m_s: float = 1.0
@@ -266,13 +545,57 @@ class TractionSmcGains:
     this share of F̂/λ (the curve has bent over: near or past the peak)."""
     slope_slip: float = 0.02
     """The slip rise over which that slope is measured (several times the slip's noise)."""
+    knee_backoff_slip: float = 0.005
+    """The knee is placed at most this far below the slip at which it was detected (0: at the
+    start of the last slope measurement, which a fast tip-in leaves far below: the reaching
+    phase then pulled the slip back to ≈ 0.01 on snow and a torque-limited car never got its
+    force back). Campaign over the box (``tools.traction_campaign --instances 50 --seeds
+    0,1,2 --controllers smc``): 0 passes snow 50, 50, 51 and wet 51, 47, 51 of 52 per seed;
+    0.005 passes snow 52, 51, 52 and wet 51, 49, 51."""
     spin_slip: float = 0.25
     """Intervene above this slip in any case (a spinning wheel)."""
+    grip_release: float = 3.0
+    """End the intervention (u = 1, knee detector re-armed) when, in the reaching phase, F̂ rises
+    above this many times its value when the phase started: the tire grips again (ice → dry), and
+    a car that cannot reach the new peak must not stay cut. traction_mu_jump, heavy cars with a
+    weak engine (dry u* > 1): dry force ratio 0.926 → 0.951 (instance 40), 0.818 → 0.830
+    (instance 2); the default vehicle 0.991 → 0.988. 0: off."""
+    spin_gate: bool = True
+    """Cut (enter the reaching phase, at the knee or above ``spin_slip``) only where the slow model
+    (49) says full torque can still spin the wheel up: σ̇ = (Â + B̂)/V > 0 at u = 1, i.e. the
+    equivalent control u_eq = −Â/B̂ < 1. Where u_eq ≥ 1 the engine cannot carry the tire past
+    the force it has now, so a slip rise there is the drive line's shuffle (the shaft unwinding
+    after a tip-in or after ice → dry), which decays by itself; cutting into it only pumps the
+    shuffle (traction_dry, instance 30 of ``canhil campaign traction_dry --instances 50``: a
+    knee "seen" at 0.22 s with u_eq = 1.66, force ratio 1.6 % below no control's)."""
+    spin_gate_ratio: float = 1.0
+    """Cut only where ``spin_gate_ratio``·u_eq < 1. β = 1.177 here is the paper's worst case of B
+    (B_min = B̂/β: full torque certainly spins the wheel up): over the 50 instances of ``canhil
+    campaign traction_snow traction_wet traction_mu_jump traction_dry --instances 50 --param
+    spin_gate_ratio=…`` (seed 0, with the baselines) 1.0 passes 49, 49, 48, 50; 1.05 49, 49, 47, 50
+    (snow instance 27 passes, 36 fails instead); 1.177 47, 48, 46, 50: a cut a car needed and did
+    not get costs more than the needless one it saves, so 1."""
+    spin_gate_knee_slow: bool = True
+    """At the knee (slip below ``spin_slip``) the gate reads the filtered force the law uses, above it
+    the unfiltered one: on the curve's top the unfiltered estimate's noise decides a u_eq ≈ 1 case at
+    random (traction_mu_jump instances 2 and 4 lost their wet cuts with it: force ratio 0.981 against
+    0.998), while a spinning wheel is where the force jumps (ice → dry) and the 20 ms filter lags
+    (instance 23: three samples at u_min on dry with the filtered force)."""
+    grip_release_sliding: bool = True
+    """Apply ``grip_release`` in the sliding phase too, not only while reaching (a reaching phase
+    on ice that ends at the knee as the wheel lands on dry must not leave the car cut on dry)."""
     reach_exit_drop: float = 0.05
     reach_exit_drop_min_n: float = 150.0
     """The reaching phase (u = u_min) ends once the slip is back at the knee or the force has
     fallen this share (at least ``reach_exit_drop_min_n``, above the estimate's noise) below
     its largest value in the phase: the slip has come back across the peak."""
+    reach_exit_falling: bool = True
+    """The force-drop exit of the reaching phase counts only with the slip below the one at which the
+    phase's largest force was seen: beyond the peak the force also falls while the slip still runs
+    further out (a tip-in that u_min cannot stop at once), and leaving u_min there feeds the spin
+    (traction_wet, instance 8: two such exits at slip 0.60 on the way up). Off (``canhil campaign
+    traction_wet traction_mu_jump --instances 50 --param reach_exit_falling=0``): traction_wet 49
+    of 50 either way, traction_mu_jump 47 instead of 48 (instance 2 fails)."""
     release_s: float = 0.2
     release_share: float = 0.8
     release_slip: float = 0.5
@@ -322,7 +645,15 @@ class TractionSlidingModeController:
         g = self.gains
         self.estimator = WheelForceEstimator(self.nominal, self.torque_map, period_s,
                                              g.offset_tau_s, g.vehicle_tau_s, g.bias_tau_s,
-                                             g.force_tau_s)
+                                             g.force_tau_s, rev_margin_rpm=g.rev_margin_rpm,
+                                             drift_tau_s=g.drift_tau_s,
+                                             vehicle_weight=g.vehicle_weight,
+                                             hold_untrusted=g.hold_untrusted,
+                                             inertia_uncertainty=g.inertia_uncertainty,
+                                             hold_follow_s=g.hold_follow_s, hold_tau_s=g.hold_tau_s,
+                                             hold_restore_bias=g.hold_restore_bias,
+                                             hold_fit_tau_s=g.hold_fit_tau_s, hold_fit_min=g.hold_fit_min,
+                                             hold_jump_n=g.hold_jump_n, hold_scale=g.hold_scale)
         self.slow_force = LowPass(max(g.equivalent_tau_s, 1e-9), period_s)
         self.memory_decay = math.exp(-period_s / g.peak_memory_s)
         self.radius = self.nominal.wheel_radius_m
@@ -347,6 +678,8 @@ class TractionSlidingModeController:
         self.reaching = False
         self.knee_slip = math.inf
         self.reach_peak = 0.0
+        self.reach_peak_slip = 0.0
+        self.reach_start = 0.0
         self._anchor_slip = math.inf
         self._anchor_force = 0.0
         self.full_share.value = 0.0
@@ -356,6 +689,17 @@ class TractionSlidingModeController:
     @property
     def force_estimate(self) -> float:
         return self.estimator.force
+
+    def debug_values(self) -> tuple[float, float, float]:
+        """``(s, F̂, σ)`` of the latest step, SI units.
+
+        * s (N): the sliding variable the switching Φ(s) = sgn(sin(2π·s/α)) acts on,
+          s = F̂ − g(t) of (50) with ġ = Λ(e) (0 while not intervening or reaching);
+        * F̂ (N): the tire-force estimate (:class:`WheelForceEstimator`);
+        * σ (ratio): the measured traction slip that the knee detector and the release
+          compare with the knee's (``knee_slip``).
+        """
+        return self.surface, self.estimator.force, self.slip
 
     def _past_knee(self, slip: float, force: float) -> bool:
         """Whether the tire has left the stable side of its curve (the force no longer rises
@@ -375,7 +719,7 @@ class TractionSlidingModeController:
         slope = (force - self._anchor_force) / rise
         self._anchor_slip, self._anchor_force = slip, force
         if force <= 0.0 or slope < g.knee_elasticity * force / slip:
-            self.knee_slip = anchor
+            self.knee_slip = max(anchor, slip - g.knee_backoff_slip) if g.knee_backoff_slip > 0.0 else anchor
             return True
         return False
 
@@ -400,19 +744,35 @@ class TractionSlidingModeController:
         slip = (wheel - vehicle) / wheel if wheel > vehicle and wheel > g.min_speed_m_s else 0.0
         self.slip = slip
         unfiltered = est.unfiltered
+        if (self.intervening and not self.reaching and g.grip_release_sliding and g.grip_release > 0.0
+                and self.reach_start > 0.0 and unfiltered > g.grip_release * self.reach_start):
+            # the tire grips again while sliding (ice → dry): the spin is over
+            self._release()
         if self.reaching:
             # reaching: back below the knee, or the force has passed its maximum on the way
-            self.reach_peak = max(self.reach_peak, unfiltered)
+            if unfiltered > self.reach_peak:
+                self.reach_peak, self.reach_peak_slip = unfiltered, slip
             drop = max(g.reach_exit_drop * self.reach_peak, g.reach_exit_drop_min_n)
-            if slip <= self.knee_slip or unfiltered < self.reach_peak - drop:
+            if (g.grip_release > 0.0 and self.reach_start > 0.0
+                    and unfiltered > g.grip_release * self.reach_start):
+                # the force has risen far above where the spin started: the tire grips again
+                # (a higher μ), the spin is over; re-arm the knee detector at full torque
+                self._release()
+            elif slip <= self.knee_slip or (unfiltered < self.reach_peak - drop
+                                            and (not g.reach_exit_falling or slip < self.reach_peak_slip)):
                 self.reaching = False
                 self._anchor_slip, self._anchor_force = slip, unfiltered
                 self.switch = PeriodicSwitchingOptimizer(1.0, 1.0, g.alpha_min_n, self.period_s,
                                                          0.0)
-        elif (slip >= g.spin_slip if self.intervening else self._past_knee(slip, unfiltered)):
+        elif ((slip >= g.spin_slip if self.intervening else self._past_knee(slip, unfiltered))
+              and (not g.spin_gate or self._can_spin(w, v, unfiltered if slip >= g.spin_slip
+                                                      or not g.spin_gate_knee_slow else slow))):
             # past the knee (spinning up): reach back with the whole authority, then slide
             self.intervening = self.reaching = True
-            self.reach_peak = unfiltered
+            self.reach_peak, self.reach_peak_slip = unfiltered, slip
+            self.reach_start = max(unfiltered, g.reference_min_n)
+            if g.restart_fit_on_reach:
+                est.restart_fit()
         if self.reaching:
             u = nom.multiplier_min
             self.surface = 0.0
@@ -427,6 +787,13 @@ class TractionSlidingModeController:
         self.multiplier = u
         est.applied(u, g.actuation_delay_s if delay_s is None else delay_s)
         return u
+
+    def _can_spin(self, w: float, v: float, force: float) -> bool:
+        """Whether full torque still spins the wheel up on the slow model (49): σ̇ = (Â + B̂)/V > 0
+        at u = 1 (51), i.e. u_eq = −Â/B̂ < 1 (:attr:`TractionSmcGains.spin_gate`, ``spin_gate_ratio``),
+        Â at ``force`` (see ``spin_gate_knee_slow``)."""
+        a_hat, b_hat = self._coefficients(w, v, force)
+        return self.gains.spin_gate_ratio * a_hat + b_hat > 0.0
 
     def _idle(self) -> float:
         """The multiplier while not intervening: full torque."""
@@ -473,8 +840,13 @@ class TractionSlidingModeController:
 class DofsacGains:
     """Baseline DOFSAC: u = 1 − K·max(0, ṅ_f − ρ), ṅ_f the band-pass filtered rpm rate."""
 
-    threshold_rpm_s: float = 2600.0
-    """ρ, tuned in advance for a dry launch (the engine acceleration at the dry peak)."""
+    threshold_rpm_s: float = 1650.0
+    """ρ: the single threshold best over the traction scenarios, by ``python -m
+    tools.dofsac_threshold --grid=-2000:4000:50`` (the largest worst-surface force ratio over
+    traction_snow, _wet and _mu_jump on the nominal vehicle, among the thresholds that leave
+    traction_dry uncut, mean multiplier ≥ 0.98). Without that constraint 200 rpm/s is best
+    (worst force ratio 0.907) but cuts the dry launch to u = 0.69; no threshold that leaves the
+    dry launch alone ever acts on snow (worst ratio 0.867, snow's no-control value)."""
     gain: float = 4e-4
     """K, per rpm/s."""
     low_hz: float = 0.0
@@ -528,6 +900,16 @@ class DofsacController:
     @property
     def force_estimate(self) -> float:
         return math.nan
+
+    def debug_values(self) -> tuple[float, float, float]:
+        """``(s, ṅ_f, ρ)`` of the latest step in rad/s² of engine acceleration.
+
+        s = ṅ_f − ρ is the switching variable of the law u = 1 − K·max(0, s) (it cuts where
+        s > 0); ṅ_f the band-pass filtered engine acceleration, ρ the threshold.
+        """
+        rate = self.rate.value * RPM_TO_RAD_S
+        threshold = self.threshold * RPM_TO_RAD_S
+        return rate - threshold, rate, threshold
 
     def law(self, rpm_rate: float) -> float:
         u = 1.0 - self.gains.gain * max(0.0, rpm_rate - self.threshold)
@@ -628,6 +1010,16 @@ class OptimalDofsacController(DofsacController):
     @property
     def force_estimate(self) -> float:
         return self.outer.estimator.force
+
+    def debug_values(self) -> tuple[float, float, float]:
+        """``(s, F̂, ρ)`` of the latest step, SI units.
+
+        * s (N): the sliding variable of the outer law (56), s = F̂ − g(t), on which the
+          periodic switching moves the threshold (0 while not intervening or reaching);
+        * F̂ (N): the tire-force estimate;
+        * ρ (rad/s² of engine acceleration): the threshold the outer law set.
+        """
+        return self.outer.surface, self.outer.estimator.force, self.threshold * RPM_TO_RAD_S
 
     def step(self, engine_rpm: float, throttle_deg: float, driven_kmh: float,
              undriven_kmh: float, delay_s: float | None = None) -> float:

@@ -1,7 +1,8 @@
 """``bus_timing``: every message of the network at its DBC cycle, checked end to end.
 
 A sanity scenario for the bench itself: plant, ECU and tester probes send all
-their messages with E2E protection; the log must show each at its cycle time,
+their cyclic messages with E2E protection (the diagnostic messages, ISO-TP frames
+sent on request, have no cycle and no E2E fields); the log must show each at its cycle time,
 no counter or CRC errors, and the bus load the frame lengths add up to.
 """
 
@@ -12,7 +13,7 @@ from pathlib import Path
 from canhil.frames import frame_length_bits
 from canhil.node import Node
 from canhil.probe import ProbeReceiver, ProbeSender
-from canhil.scenario import RunConfig, Scenario, Verdict, register
+from canhil.runner.scenario import RunConfig, Scenario, Verdict, register
 from hil_tests.logdata import load_log
 
 DURATION_S = 2.0
@@ -24,7 +25,7 @@ def build(config: RunConfig) -> list[Node]:
     net = config.net()
     nodes: list[Node] = []
     for sender in ("ECU", "PLANT", "TESTER"):
-        msgs = [m.name for m in net.sent_by(sender)]
+        msgs = [m.name for m in net.sent_by(sender) if m.cycle_time_ns is not None]
         nodes.append(ProbeSender(net, msgs, node=sender))
     return [*nodes, ProbeReceiver(net, [], node="LOGGER")]
 
@@ -32,12 +33,13 @@ def build(config: RunConfig) -> list[Node]:
 def judge(log_path: Path, config: RunConfig) -> tuple[list[Verdict], dict[str, float]]:
     net = config.net()
     log = load_log(log_path, net)
-    violations = sum(log.cycle_violations(n) for n in net.messages)
+    cyclic = [c for c in net.messages.values() if c.cycle_time_ns is not None]
+    violations = sum(log.cycle_violations(c.name) for c in cyclic)
     e2e = sum(m.crc_errors + m.counter_errors + m.dlc_errors for m in log.messages.values())
-    missing = [n for n in net.messages if log[n].t.size == 0]
+    missing = [c.name for c in cyclic if log[c.name].t.size == 0]
     # expected load: each message's frame length at its rate (mid-range payloads of the probes)
     expected_bits = 0.0
-    for codec in net.messages.values():
+    for codec in cyclic:
         assert codec.cycle_time_ns is not None
         values = {f.name: ((f.minimum or 0.0) + (f.maximum or 0.0)) / 2 for f in codec.signal_fields}
         lengths = [frame_length_bits(codec.frame_id, codec.encode(values, c)) for c in range(16)]

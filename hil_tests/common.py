@@ -23,15 +23,15 @@ its commands, ``ECU_Status`` and ``ECU_Estimates``.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 
 from canhil.errors import UserError
-from canhil.faults import Corrupt, Delay, Drop, ErrorFrames, FaultPlan, Silence, parse_faults
-from canhil.scenario import RunConfig, RunResult, Verdict
+from canhil.faults import Corrupt, Delay, Drop, ErrorFrames, FaultPlan, Freeze, Silence, parse_faults
+from canhil.runner.scenario import RunConfig, RunResult, Verdict
 from hil_tests.logdata import LogData
 
 ECU_PERIOD_PARAM = "ecu_period_s"
@@ -79,8 +79,14 @@ class LoopParams:
 
 def route_params(loop: str, params: Mapping[str, float], *, scenario_names: Iterable[str] = (),
                  plant_defaults: Mapping[str, float] | None = None,
-                 ecu_defaults: Mapping[str, float] | None = None) -> LoopParams:
-    """Split ``params`` (the user's, over the scenario's defaults) by who knows each name."""
+                 ecu_defaults: Mapping[str, float] | None = None,
+                 vehicle: Mapping[str, float] | None = None) -> LoopParams:
+    """Split ``params`` (the user's, over the scenario's defaults) by who knows each name.
+
+    ``vehicle`` (a vehicle instance of :data:`plant_emulator.tolerances.BOXES` ``[loop]``) then
+    multiplies the plant values so formed; its scenario dimensions (a stimulus parameter) go to
+    ``scenario`` and must be among ``scenario_names``. The ECU is never told.
+    """
     plant_names = {f.name for f in fields(_plant_params(loop))}
     ecu_names = {f.name for obj in _ecu_objects(loop) for f in fields(obj)}
     own = set(scenario_names)
@@ -110,7 +116,25 @@ def route_params(loop: str, params: Mapping[str, float], *, scenario_names: Iter
         valid = sorted(plant_names | ecu_names | own | {ECU_PERIOD_PARAM})
         raise UserError(f"{loop} scenario: unknown --param {', '.join(sorted(unknown))}; valid names: "
                         f"{', '.join(valid)} (prefix plant. or ecu. to set one side only)")
+    if vehicle:
+        plant, scenario = _apply_vehicle(loop, vehicle, plant, scenario, own)
     return LoopParams(plant, ecu, period, scenario)
+
+
+def _apply_vehicle(loop: str, vehicle: Mapping[str, float], plant: dict[str, float],
+                   scenario: dict[str, float], own: set[str]) -> tuple[dict[str, float], dict[str, float]]:
+    from dataclasses import asdict
+
+    from plant_emulator import with_overrides
+    from plant_emulator.tolerances import BOXES
+
+    box = BOXES[loop]
+    base = asdict(with_overrides(_plant_params(loop), plant))
+    v_plant, v_scenario = box.apply(vehicle, base)
+    stray = sorted(set(v_scenario) - own)
+    if stray:
+        raise UserError(f"{loop} vehicle: {', '.join(stray)} is a stimulus this scenario does not have")
+    return {**plant, **v_plant}, {**v_scenario, **scenario}
 
 
 def controller_of(config: RunConfig, default: str) -> str:
@@ -195,7 +219,7 @@ def faulted_messages(plan: FaultPlan, config: RunConfig) -> set[str]:
     for f in plan.faults:
         if isinstance(f, Silence):
             out |= {m.name for m in net.sent_by(f.node)}
-        elif isinstance(f, Drop | Delay | Corrupt | ErrorFrames):
+        elif isinstance(f, Drop | Delay | Corrupt | ErrorFrames | Freeze):
             ids = f.ids
             out |= {m.name for m in net.messages.values() if ids is None or m.frame_id in ids}
         else:  # babble, bus-off: everything may be late or lost
@@ -207,21 +231,36 @@ def faulted_messages(plan: FaultPlan, config: RunConfig) -> set[str]:
 
 def bus_verdicts(log: LogData, config: RunConfig, loop_messages: Sequence[str], *,
                  faulted: Iterable[str] = (), load_limit_pct: float = BUS_LOAD_LIMIT_PCT,
-                 check_load: bool = True) -> tuple[list[Verdict], dict[str, float]]:
+                 check_load: bool = True,
+                 late_explained: Callable[[float, float], bool] | None = None,
+                 ) -> tuple[list[Verdict], dict[str, float]]:
     """Cycle-time violations, E2E errors, frames lost and bus load.
 
     Messages in ``faulted`` (a fault removes or damages their frames on
     purpose) are left out of the violation, error and loss counts; their
-    numbers go to the metrics.
+    numbers go to the metrics. ``late_explained(release, t)``: a violation
+    whose late frame (logged at ``t``, due at ``release``, one cycle after the
+    frame before it) the fault explains is left out too (counted in the
+    metric ``cycle_violations_explained``).
     """
     faulted = set(faulted)
     clean = [n for n in loop_messages if n not in faulted]
     frames = sum(log[n].t.size for n in clean)
     violations = sum(log.cycle_violations(n) for n in clean)
+    explained = 0
+    if late_explained is not None:
+        for n in clean:
+            m, cycle = log[n], log.cycle_s.get(n)
+            if cycle is None or m.t.size < 2:
+                continue
+            for k in np.nonzero(m.periods > 1.5 * cycle)[0].tolist():
+                explained += late_explained(float(m.t[k]) + cycle, float(m.t[k + 1]))
+    violations -= explained
     e2e = sum(log[n].crc_errors + log[n].counter_errors + log[n].dlc_errors for n in log.messages
               if n not in faulted)
     lost = sum(log[n].lost_frames for n in log.messages if n not in faulted)
-    missing = [n for n in loop_messages if log[n].t.size == 0]
+    optional = dut_optional(config)
+    missing = [n for n in loop_messages if log[n].t.size == 0 and n not in optional]
     pct_limit = REALTIME_VIOLATION_PCT if config.realtime else 0.0
     verdicts = [
         Verdict("loop messages missing from the log", len(missing), "<=", 0),
@@ -234,12 +273,24 @@ def bus_verdicts(log: LogData, config: RunConfig, loop_messages: Sequence[str], 
     if check_load and not config.realtime:
         verdicts.append(Verdict("bus load", load, "<=", load_limit_pct, "%"))
     metrics = {"bus_load_pct": load, "frames": float(log.frames), "unknown_frames": float(log.unknown_frames)}
+    if late_explained is not None:
+        metrics["cycle_violations_explained"] = float(explained)
     for n in sorted(faulted & set(log.messages)):
         m = log[n]
         metrics[f"crc_errors[{n}]"] = float(m.crc_errors)
         metrics[f"counter_errors[{n}]"] = float(m.counter_errors)
         metrics[f"lost_frames[{n}]"] = float(m.lost_frames)
     return verdicts, metrics
+
+
+def dut_optional(config: RunConfig) -> set[str]:
+    """Messages a device under test (``config.dut``) may leave out (:mod:`canhil.dut.contract`): their
+    absence is not a missing loop message; the verdicts computed from them are not judged."""
+    if config.dut is None:
+        return set()
+    from canhil.dut.contract import LOOPS
+
+    return {m for lp in LOOPS.values() for m in (lp.ecu_tester if config.dut == "ecu" else lp.plant_tester)}
 
 
 def estimator_error(log: LogData, estimate: tuple[str, str], truth: tuple[str, str],

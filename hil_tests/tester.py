@@ -2,46 +2,11 @@
 
 from __future__ import annotations
 
-import bisect
-from collections.abc import Callable, Sequence
-
 from canhil.codec import Network
 from canhil.node import Node
+from canhil.testing.profiles import Profile, piecewise_linear, steps
 
-Profile = Callable[[float], float]
-
-
-def steps(times: Sequence[float], values: Sequence[float]) -> Profile:
-    """Piecewise-constant profile: ``values[k]`` from ``times[k]`` on (``values[0]`` before)."""
-    t = [float(x) for x in times]
-    v = [float(x) for x in values]
-    if len(t) != len(v) or not t:
-        raise ValueError(f"steps: {len(t)} times and {len(v)} values")
-
-    def profile(time_s: float) -> float:
-        return v[max(bisect.bisect_right(t, time_s) - 1, 0)]
-
-    return profile
-
-
-def piecewise_linear(times: Sequence[float], values: Sequence[float]) -> Profile:
-    """Linear interpolation between ``(times[k], values[k])``, held at the ends."""
-    t = [float(x) for x in times]
-    v = [float(x) for x in values]
-    if len(t) != len(v) or not t:
-        raise ValueError(f"piecewise_linear: {len(t)} times and {len(v)} values")
-
-    def profile(time_s: float) -> float:
-        k = bisect.bisect_right(t, time_s)
-        if k == 0:
-            return v[0]
-        if k == len(t):
-            return v[-1]
-        t0, t1 = t[k - 1], t[k]
-        return v[k - 1] + (v[k] - v[k - 1]) * (time_s - t0) / (t1 - t0)
-
-    return profile
-
+__all__ = ["Profile", "Tester", "piecewise_linear", "steps"]
 
 class Tester(Node):
     """Sends ``Driver_Cmd`` with the setpoint and pedal profiles at its DBC cycle.

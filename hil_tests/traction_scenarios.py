@@ -47,12 +47,13 @@ import numpy as np
 
 from canhil.errors import UserError
 from canhil.node import Node
-from canhil.scenario import RunConfig, RunResult, Scenario, Verdict, register
+from canhil.runner.scenario import RunConfig, RunResult, Scenario, Verdict, register
 from hil_tests.common import bus_verdicts, controller_of, log_of, no_worse_than, route_params
 from hil_tests.logdata import LogData
 from hil_tests.plots import traction_plot
 from hil_tests.tester import Tester
 from plant_emulator import TractionParams, with_overrides
+from plant_emulator.tolerances import BOXES, DEFAULT_VEHICLES
 
 CONTROLLERS = ("smc", "optimal-dofsac", "dofsac", "none")
 """Under test first, then reported beside it; ``dofsac`` and ``none`` are the baselines to beat."""
@@ -68,8 +69,9 @@ SLIP_BAND_SHARE = 0.80
 FORCE_ESTIMATE_LIMIT = 0.15
 """RMS of (``ECU_Estimates.TireForceEstimate`` - truth) / ``TireForceMax``, after the launch transient."""
 ESTIMATE_SETTLE_S = 0.1
-"""Left out of the estimator verdict after each surface change: 2.5 time constants of the ECU's 40 ms
-force filter (the estimate cannot know a jump before it has seen it)."""
+"""Left out of the estimator verdict after each surface change at least: five time constants of the
+SMC's 20 ms output filter (2.5 of the optimal DOFSAC's 40 ms; the estimate cannot know a jump before it
+has seen it); longer where the new force is not observable that fast (:func:`observable_after`)."""
 SPEED_WINDOW_SLACK_M_S = 0.3
 """Slack on the authority-checked speed window (the tip-in at t = 0 builds the force up over ~0.1 s)."""
 FORCE_SHARE_LOW = 0.5
@@ -80,6 +82,15 @@ DRY_FORCE_TOLERANCE = 0.01
 """traction_dry: the force ratio may fall this much below no control's."""
 BEAT_BY = 0.001
 """The force ratio must exceed each baseline's by this much (better, not equal within rounding)."""
+ACTIVITY_LIMIT = 0.05
+"""Mean |Δu| of ``Spark_Cmd.SparkTorqueMultiplier`` per 10 ms cycle after the launch. The multiplier
+becomes spark retard through a static torque-ratio map: 1 → 0.6 is about 25-30 deg of retard, so 0.05
+is about 3 deg of spark per cycle on average, and at 1100-6500 rpm (4 cylinders, 0.4-2.2 combustion
+events per cycle) a torque step of about 5 % per event: the size of a spark engine's own
+cycle-to-cycle torque variation (COV of IMEP 2-5 %), which the drive line already filters. A
+multiplier that flips between 0.5 and 1.0 every cycle (|Δu| ≈ 0.5) changes the torque by half at
+every event: audible, felt in the drive line (shuffle at 2-8 Hz is excited by its sub-harmonics)
+and, at u below 0.6, needs ignition cut with its catalyst load."""
 ESTIMATING = ("smc", "optimal-dofsac")
 """Controllers that send a tire-force estimate."""
 
@@ -192,6 +203,16 @@ def effective_design(design: TractionDesign, config: RunConfig) -> TractionDesig
     return replace(design, schedule=SURFACES[code])
 
 
+def instance_params(config: RunConfig, design: TractionDesign) -> tuple[TractionParams, float]:
+    """The plant parameters of the run's vehicle instance (what the rig simulates; the ECU never sees
+    them) and the ECU's period (s)."""
+    design = effective_design(design, config)
+    p = route_params("traction", config.params, scenario_names=(SURFACE,),
+                     plant_defaults=design.plant_overrides(), ecu_defaults=design.ecu_overrides(),
+                     vehicle=config.vehicle)
+    return with_overrides(TractionParams(), p.plant), p.ecu_period_s or 0.01
+
+
 def traction_nodes(config: RunConfig, design: TractionDesign) -> list[Node]:
     """Plant, ECU (10 ms) and tester (constant pedal) of a traction scenario."""
     from ecu.node import make_ecu_node
@@ -199,7 +220,8 @@ def traction_nodes(config: RunConfig, design: TractionDesign) -> list[Node]:
 
     design = effective_design(design, config)
     p = route_params("traction", config.params, scenario_names=(SURFACE,),
-                     plant_defaults=design.plant_overrides(), ecu_defaults=design.ecu_overrides())
+                     plant_defaults=design.plant_overrides(), ecu_defaults=design.ecu_overrides(),
+                     vehicle=config.vehicle)
     schedule = SurfaceSchedule.parse(design.schedule)
     net = config.net()
     plant = TractionPlantNode(net, with_overrides(TractionParams(), p.plant), seed=config.seed, schedule=schedule)
@@ -247,7 +269,129 @@ def traction_numbers(log: LogData, after: float = LAUNCH_S) -> dict[str, float]:
     out["slip_max"] = float(np.max(slip)) if slip.size else math.nan
     s_sel = spark.t >= after
     out["multiplier_mean"] = float(np.mean(spark["SparkTorqueMultiplier"][s_sel])) if s_sel.any() else math.nan
+    out["multiplier_activity"] = multiplier_activity(log, after)
     return out
+
+
+def slip_in_band(log: LogData, after: float = LAUNCH_S) -> np.ndarray:
+    """Per ``Plant_Truth`` frame after ``after``: whether the slip is in its surface's 90 %-force band."""
+    truth = log["Plant_Truth"]
+    sel = truth.t >= after
+    slip, surface = truth["Slip"][sel], truth["Surface"][sel].astype(int)
+    inside = np.zeros(slip.size, dtype=bool)
+    for code in np.unique(surface):
+        lo, hi = force_band(int(code))
+        m = surface == code
+        inside[m] = (slip[m] >= lo) & (slip[m] <= hi)
+    return inside
+
+
+def multiplier_activity(log: LogData, after: float = LAUNCH_S) -> float:
+    """Mean |Δu| per ``Spark_Cmd`` cycle after ``after`` (0: a constant multiplier)."""
+    spark = log["Spark_Cmd"]
+    u = spark["SparkTorqueMultiplier"][spark.t >= after] if spark.t.size else np.zeros(0)
+    return float(np.mean(np.abs(np.diff(u)))) if u.size > 1 else math.nan
+
+
+def band_reachable(log: LogData, params: TractionParams, throttle_deg: float,
+                   after: float = LAUNCH_S) -> np.ndarray:
+    """Per ``Plant_Truth`` frame after ``after``: whether the instance can hold its tire in the
+    90 %-force band at all (the physical bound of the slip-band verdict).
+
+    The band is reachable where a constant multiplier u* in [u_min, 1] holds the peak force at
+    the frame's vehicle speed on its surface (:func:`plant_emulator.peak_hold_authority` with the
+    instance's own parameters: what the rig simulates, never told to the ECU), or where the
+    surface has no interior maximum (ice: any spin keeps the force within 1 % of its supremum).
+    u* > 1: the engine cannot take the tire to its peak (a heavy car with a weak engine on dry);
+    u* < u_min: the whole authority cannot pull the slip back under the band.
+    """
+    from plant_emulator import SURFACES, peak_hold_authority
+    from plant_emulator.traction import TIRE_CURVES
+
+    truth, wheels = log["Plant_Truth"], log["Wheel_Speeds"]
+    sel = truth.t >= after
+    if not sel.any() or wheels.t.size == 0:
+        return np.zeros(int(sel.sum()), dtype=bool)
+    speed = np.interp(truth.t[sel], wheels.t, wheels["UndrivenWheelSpeed"] / 3.6)
+    codes = truth["Surface"][sel].astype(int)
+    out = np.empty(codes.size, dtype=bool)
+    for k, (code, v) in enumerate(zip(codes, speed, strict=True)):
+        name = SURFACES[int(code)]
+        if TIRE_CURVES[name].c3 == 0.0:
+            out[k] = True
+            continue
+        u = peak_hold_authority(name, throttle_deg, float(v), params).multiplier
+        out[k] = params.spark_multiplier_min <= u <= 1.0
+    return out
+
+
+SLIP_BAND_BOUND_MARGIN = 0.02
+"""Margin below an instance's own physical bound of the slip-band share (:func:`slip_band_bound`) where
+that bound is below :data:`SLIP_BAND_SHARE`: the rounding of the share to samples (0.01 per sample
+after the launch on a 2 s run) and a sample's jitter of the frames."""
+CONFIRM_SAMPLES = 2
+"""The bound's controller cuts once the true slip has been above the peak on this many consecutive
+samples: the ECU measures the slip from two noisy wheel speeds (σ 0.05 km/h each: ≈ 0.005 of slip at
+launch speeds), so one sample a few thousandths past the peak is not yet evidence of a spin (and its
+knee detector wants the force to stop rising with the slip, a slope over two samples at least)."""
+
+
+PEDAL_VALID_FRAMES = 2
+"""The plant takes a command from its second good frame (``canhil.codec.Monitor``'s default
+``recovery_frames``): the pedal acts from the second ``Driver_Cmd`` frame."""
+
+
+def slip_band_bound(log: LogData, params: TractionParams, design: TractionDesign,
+                    after: float = LAUNCH_S) -> float:
+    """The instance's own upper bound of the slip-band share after ``after``: the share of samples with
+    the slip not above its surface's 90 %-force band under the best control a sampled ECU that does not
+    know the tire curve can apply on this rig's bus schedule.
+
+    The instance's plant (its own parameters: what the rig simulates, never told to the ECU) is run
+    with the run's own timing (the pedal from the ``Driver_Cmd`` frame the plant takes it from, the
+    second: :data:`PEDAL_VALID_FRAMES`; the samples at the
+    ``Wheel_Speeds`` frames, each command acting at the next ``Spark_Cmd`` frame) and the true slip:
+    u = 1 until the slip has been above the surface's peak slip on :data:`CONFIRM_SAMPLES` samples,
+    then u = u_min while it stays above. No controller can know the peak before the slip has passed it
+    (the curve is unknown, §3), nor tell a spin from the slip's noise on less evidence, nor act before
+    its command is on the bus, nor cut harder than u_min. Where u_min cannot hold a wheel
+    that has spun past the peak (a strong, light car on wet: full spark retard still out-pulls the tire
+    at high slip until the engine speed rises), even this controller spends that time above the band,
+    so no controller stays in it longer. Slips below the band count as in it (a better controller
+    would hold them there), so this is an upper bound.
+    """
+    from plant_emulator import SURFACES, SurfaceSchedule, TractionVehicle
+    from plant_emulator.traction import TIRE_CURVES
+
+    samples, commands, driver = log["Wheel_Speeds"].t, log["Spark_Cmd"].t, log["Driver_Cmd"].t
+    if samples.size == 0 or commands.size == 0 or driver.size < PEDAL_VALID_FRAMES:
+        return 1.0
+    schedule = SurfaceSchedule.parse(design.schedule)
+    car = TractionVehicle(params, schedule)
+    pedal_at = float(driver[PEDAL_VALID_FRAMES - 1])
+    car.advance_to(round(pedal_at * 1e9))
+    car.set_pedal(design.pedal_pct)
+    hi = {name: force_band(code)[1] for code, name in enumerate(SURFACES)}
+    inside = total = above = 0
+    c = 0
+    for t in samples:
+        t = float(t)
+        if t < pedal_at:
+            continue
+        car.advance_to(round(t * 1e9))
+        slip = car.slip
+        surface = schedule.surface_at(t)
+        if t >= after:
+            total += 1
+            inside += slip <= hi[surface]
+        while c < commands.size and commands[c] <= t:
+            c += 1
+        if c == commands.size:
+            break
+        car.advance_to(round(float(commands[c]) * 1e9))
+        above = above + 1 if slip > TIRE_CURVES[surface].peak_slip else 0
+        car.set_spark_multiplier(params.spark_multiplier_min if above >= CONFIRM_SAMPLES else 1.0)
+    return inside / total if total else 1.0
 
 
 def speed_window_excursion(log: LogData, design: TractionDesign) -> float:
@@ -261,22 +405,54 @@ def speed_window_excursion(log: LogData, design: TractionDesign) -> float:
     return float(max(0.0, np.max(lo_at - v), np.max(v - hi_at)))
 
 
-def force_estimate_error(log: LogData, after: float = LAUNCH_S) -> tuple[float, float]:
+def observable_after(peak_n: float, mass_kg: float, speed_noise_m_s: float, period_s: float = 0.01,
+                     limit: float = FORCE_ESTIMATE_LIMIT) -> float:
+    """Time after a force step before any estimator can know the new force to ``limit`` x ``peak_n``
+    from the vehicle equation m·V̇ = F − c·V² (s).
+
+    On a surface the engine cannot hold (ice: u* far below u_min) the wheel spins up to the rev
+    limit and the engine rides its fuel cut, where the torque map is not known (the ECU's
+    closed-throttle torque differs from the engine's by 43 N·m at scale 6); the twist integral
+    drifts with a radius error; what is left is the undriven wheels' speed. The minimum-variance
+    unbiased estimate of a constant V̇ from n samples (period T, white noise σ_V) is the line fit,
+    σ(V̇) = σ_V·(12/(n·(n² − 1)))^½/T, so the force is known to ``limit``·peak (one σ, the
+    ideal estimator's RMS) only after n samples with n·(n² − 1) ≥ 12·(m·σ_V/(T·limit·peak))².
+    Ice on the default vehicle (m = 1624 kg, σ_V = 0.05 km/h, peak 476 N): n = 23, 0.23 s; wet
+    and dry (peaks 16-23 times ice): 4 and 3 samples, below :data:`ESTIMATE_SETTLE_S`.
+    """
+    if peak_n <= 0.0 or speed_noise_m_s <= 0.0:
+        return 0.0
+    need = 12.0 * (mass_kg * speed_noise_m_s / (period_s * limit * peak_n)) ** 2
+    n = 2
+    while n * (n * n - 1) < need:
+        n += 1
+    return n * period_s
+
+
+def force_estimate_error(log: LogData, after: float = LAUNCH_S,
+                         settle: Callable[[float], float] | None = None) -> tuple[float, float]:
     """RMS of the force estimate's error over the current ``TireForceMax`` and in newtons.
 
     Each ``ECU_Estimates`` frame is paired with the ``Plant_Truth`` frame
-    nearest in time; the launch transient and :data:`ESTIMATE_SETTLE_S` after
-    every surface change are left out.
+    nearest in time; the launch transient and, after every surface change,
+    ``settle(new TireForceMax)`` (at least :data:`ESTIMATE_SETTLE_S`) are left out.
+    A pair is in that window when either of its frames is after the change and the estimate
+    is before the window's end: with the two processes' frames jittered (real time), the
+    frame nearest an estimate sent just before the change can be the first truth frame
+    after it, which would judge an estimate made on the old surface against the new one.
     """
     est, truth = log["ECU_Estimates"], log["Plant_Truth"]
     if est.t.size == 0 or truth.t.size < 2:
         return math.nan, math.nan
     j = np.clip(np.searchsorted(truth.t, est.t), 1, truth.t.size - 1)
     j = np.where(np.abs(truth.t[j - 1] - est.t) <= np.abs(truth.t[j] - est.t), j - 1, j)
-    changes = truth.t[1:][np.diff(truth["Surface"]) != 0]
+    index = np.flatnonzero(np.diff(truth["Surface"]) != 0) + 1
     keep = (est.t >= after) & (np.abs(truth.t[j] - est.t) <= 0.004)
-    for c in changes:
-        keep &= ~((est.t >= c) & (est.t < c + ESTIMATE_SETTLE_S))
+    latest = np.maximum(est.t, truth.t[j])
+    for k in index:
+        c = truth.t[k]
+        wait = max(ESTIMATE_SETTLE_S, settle(float(truth["TireForceMax"][k])) if settle is not None else 0.0)
+        keep &= ~((latest >= c) & (est.t < c + wait))
     err = est["TireForceEstimate"][keep] - truth["TireForce"][j][keep]
     peak = truth["TireForceMax"][j][keep]
     if err.size == 0:
@@ -286,10 +462,17 @@ def force_estimate_error(log: LogData, after: float = LAUNCH_S) -> tuple[float, 
 
 def common_verdicts(log: LogData, config: RunConfig, design: TractionDesign) -> tuple[list[Verdict], dict[str, float]]:
     verdicts = [Verdict("speed outside the authority-checked window", speed_window_excursion(log, design),
-                        "<=", SPEED_WINDOW_SLACK_M_S, "m/s")]
+                        "<=", SPEED_WINDOW_SLACK_M_S, "m/s"),
+                Verdict("multiplier activity (mean |du| per cycle)", multiplier_activity(log), "<=",
+                        ACTIVITY_LIMIT)]
     metrics: dict[str, float] = {}
     if controller_of(config, CONTROLLERS[0]) in ESTIMATING:
-        rel, err = force_estimate_error(log)
+        plant, ecu_period = instance_params(config, design)
+
+        def settle(peak: float) -> float:
+            return observable_after(peak, plant.vehicle_mass_kg, plant.wheel_speed_noise_kmh / 3.6, ecu_period)
+
+        rel, err = force_estimate_error(log, settle=settle)
         verdicts.append(Verdict("force estimate error (RMS / TireForceMax)", rel, "<=",
                                 FORCE_ESTIMATE_LIMIT))
         metrics["force_estimate_rms_n"] = err
@@ -302,9 +485,21 @@ def judge_for(design: TractionDesign) -> Callable[[Path, RunConfig], tuple[list[
         log = log_of(log_path, config)
         n = traction_numbers(log)
         run_design = effective_design(design, config)
+        plant, _ = instance_params(config, design)
+        reachable = band_reachable(log, plant, run_design.throttle_deg)
+        inside = slip_in_band(log)
+        n["band_reachable_share"] = float(np.mean(reachable)) if reachable.size else math.nan
+        n["slip_band_share_reachable"] = (float(np.mean(inside[reachable])) if reachable.any()
+                                          else math.nan)
+        # the instance's own physical bound of the share (a spun-up wheel that u_min cannot hold):
+        # the limit is that bound minus a stated margin where it is below the nominal limit
+        bound = slip_band_bound(log, plant, run_design)
+        n["slip_band_share_bound"] = bound
+        band_limit = n["slip_band_share_limit"] = min(SLIP_BAND_SHARE, bound - SLIP_BAND_BOUND_MARGIN)
         verdicts = [
             Verdict("mean force / TireForceMax after 1 s", n["force_ratio"], ">=", FORCE_TARGET),
-            Verdict("slip in the 90 %-force band (share)", n["slip_band_share"], ">=", SLIP_BAND_SHARE),
+            Verdict("slip in the 90 %-force band (share, where reachable)",
+                    n["slip_band_share_reachable"] if reachable.any() else 1.0, ">=", band_limit),
         ]
         more, metrics = common_verdicts(log, config, run_design)
         return [*verdicts, *more], {**n, **metrics}
@@ -313,7 +508,13 @@ def judge_for(design: TractionDesign) -> Callable[[Path, RunConfig], tuple[list[
 
 
 def compare_launch(main: RunResult, baselines: Sequence[RunResult], config: RunConfig) -> list[Verdict]:
-    return [no_worse_than(main, baselines, "mean force / TireForceMax after 1 s", against=b, tolerance=-BEAT_BY,
+    """The force ratio must beat each baseline by :data:`BEAT_BY`; on an instance that can never reach
+    its 90 %-force band after the launch (``band_reachable_share`` 0: u* > 1 at every instant, the
+    engine cannot take the tire to its peak and full torque is already the best answer) it must be
+    no worse than each by :data:`DRY_FORCE_TOLERANCE`, the traction_dry rule."""
+    reachable = main.metrics.get("band_reachable_share", 1.0)
+    tolerance = DRY_FORCE_TOLERANCE if reachable == 0.0 else -BEAT_BY
+    return [no_worse_than(main, baselines, "mean force / TireForceMax after 1 s", against=b, tolerance=tolerance,
                           label="force ratio")
             for b in BASELINES if any(r.controller == b for r in baselines)]
 
@@ -341,6 +542,8 @@ DESIGNS = {"traction_snow": SNOW, "traction_wet": WET, "traction_mu_jump": MU_JU
 def _launch(name: str, design: TractionDesign, what: str, authority: str) -> Scenario:
     return register(Scenario(
         name=name,
+        box=BOXES["traction"],
+        vehicle=DEFAULT_VEHICLES["traction"],
         description=f"{what}; authority {authority}: mean force >= 90 % of TireForceMax after 1 s, "
                     "above the fixed-threshold DOFSAC and no control",
         duration_s=design.duration_s,
@@ -392,6 +595,8 @@ def compare_dry(main: RunResult, baselines: Sequence[RunResult], config: RunConf
 
 TRACTION_DRY = register(Scenario(
     name="traction_dry",
+    box=BOXES["traction"],
+    vehicle=DEFAULT_VEHICLES["traction"],
     description="full-throttle launch on dry asphalt from 5 m/s in 1st gear with the default 2.2 L engine: the "
                 "engine cannot reach the dry peak (u* > 1), so the controller must not intervene: mean "
                 "multiplier >= 0.98, force within 1 % of no control",

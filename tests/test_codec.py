@@ -17,6 +17,9 @@ from canhil.errors import DbcError, EncodeError
 def test_every_message_has_e2e_fields(network: Network) -> None:
     assert len(network.messages) >= 10
     for codec in network.messages.values():
+        if codec.frame_id in (0x7DF, 0x7E0, 0x7E8):  # ISO-TP diagnostic frames: no E2E, no cycle
+            assert not codec.protected and codec.cycle_time_ns is None, codec.name
+            continue
         assert codec.protected, codec.name
         assert codec.fields["Counter"].length == 4
         assert codec.cycle_time_ns is not None and codec.cycle_time_ns > 0
@@ -34,7 +37,7 @@ def test_architecture_ids(network: Network) -> None:
 
 @st.composite
 def _message_values(draw: st.DrawFn, network: Network) -> tuple[str, dict[str, float]]:
-    name = draw(st.sampled_from(sorted(network.messages)))
+    name = draw(st.sampled_from(sorted(n for n, c in network.messages.items() if c.protected)))
     codec = network[name]
     values = {}
     for f in codec.signal_fields:

@@ -125,12 +125,12 @@ def test_fast_decode_equals_generic_on_random_payloads(test_network: Network) ->
                 data = rng.randbytes(codec.length + rng.choice([0, 0, 0, 1, 2]))
                 fast = codec.decode(data)
                 generic = codec._decode_generic(data)
-                assert {k: float(v) for k, v in fast.items()} == {k: float(v) for k, v in generic.items()}
+                assert fast == generic
+                assert [type(v) for v in fast.values()] == [type(v) for v in generic.values()]
                 reference: Any = network.db.decode_message(codec.frame_id, data[: codec.length],
                                                            decode_choices=False)
                 assert all(fast[k] == reference[k] for k in fast)
-                # integers for integer scaling, as cantools (the compiled general path returns
-                # floats there: ``raw_to_physical`` is annotated ``float``)
+                # integers for integer scaling, as cantools, in both paths and both builds
                 assert [type(v) for v in fast.values()] == [
                     int if codec.fields[k].integer_scaling else float for k in fast]
                 assert codec.check(data[: codec.length]) == (

@@ -74,6 +74,29 @@ def test_repeated_and_skipped_counters_are_flagged(network: Network) -> None:
     assert monitor.errors["counter_repeated"] == 1 and monitor.errors["counter_skipped"] == 1
 
 
+def test_a_counter_jump_beyond_max_delta_is_a_wrong_sequence(network: Network) -> None:
+    """Steps of 2 and 3 within the timeout are frames lost (the frame is used); a step of 4 or more
+    cannot be lost frames of a sender that keeps its cycle (the timeout would have come first): the
+    frame is rejected, the counter resynchronises to it, and the message is valid after 2 good frames."""
+    codec = network["ETC_Sensor"]
+    monitor = RxMonitor(codec)
+    values = {"ThrottlePosition": 11.0, "ThrottleSensor2": 4.06, "MotorCurrent": 0.0}
+    t = 0
+    results = []
+    valid = []
+    for counter in [0, 1, 3, 6, 13, 14, 15, 0]:
+        t += 1_000_000
+        results.append(monitor.receive(t, codec.encode(values, counter)))
+        valid.append(monitor.is_valid(t))
+    assert [r.error for r in results] == [None, None, None, None, "counter_jump", None, None, None]
+    assert [r.lost for r in results] == [0, 0, 1, 2, 0, 0, 0, 0]
+    assert valid == [False, True, True, True, False, False, True, True]
+    assert monitor.errors["counter_jump"] == 1 and monitor.errors["counter_skipped"] == 2
+    # after a timeout any counter only resynchronises
+    t += 10_000_000
+    assert monitor.receive(t, codec.encode(values, 9)).error is None
+
+
 def test_wrong_dlc_is_flagged(network: Network) -> None:
     codec = network["ETC_Cmd"]
     monitor = RxMonitor(codec)

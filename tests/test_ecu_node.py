@@ -259,3 +259,17 @@ def test_a_bad_frame_between_two_steps_is_reported_even_when_validity_returned(n
     assert all(v["Mode"] == MODE_CLOSED_LOOP for t, v in status if t > 100 * MS)
     assert ecu.fallbacks == 0
     assert ecu.monitors["PTA_Sensor"].rejected == 1
+
+
+def test_param_overrides_keep_the_field_types() -> None:
+    """``--param`` gives floats: a count field gets an int (the compiled build would refuse a float),
+    a fraction for a count is a user error naming the field."""
+    from canhil.errors import UserError
+    from ecu.node import _apply
+    from ecu.pta_controller import PtaSmcGains
+
+    gains, rest = _apply(PtaSmcGains(), {"rest_wait": 4.0, "pulse_max": 2.0, "not_a_field": 1.0})
+    assert (gains.rest_wait, gains.pulse_max) == (4, 2) and type(gains.rest_wait) is int
+    assert rest == {"not_a_field": 1.0}
+    with pytest.raises(UserError, match="rest_wait=4.5"):
+        _apply(PtaSmcGains(), {"rest_wait": 4.5})

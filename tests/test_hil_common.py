@@ -12,8 +12,8 @@ from canhil.codec import Network
 from canhil.errors import UserError
 from canhil.faults import parse_faults
 from canhil.node import Node
-from canhil.report import verdict_table, write_index
-from canhil.scenario import RunConfig, RunResult, Scenario, Verdict
+from canhil.runner.report import verdict_table, write_index
+from canhil.runner.scenario import RunConfig, RunResult, Scenario, Verdict
 from canhil.virtual import VirtualRuntime
 from hil_tests import tester as hil_tester
 from hil_tests.common import (
@@ -25,7 +25,7 @@ from hil_tests.common import (
     setpoint_steps,
     settled_from,
 )
-from hil_tests.fault_scenarios import etc_return_s, gaps, pta_vent_s
+from hil_tests.fault_scenarios import etc_return_s, gaps, pta_vent_angle, pta_vent_s
 from hil_tests.logdata import load_log
 from hil_tests.tester import piecewise_linear, steps
 from plant_emulator import EtcParams, PtaParams
@@ -109,6 +109,11 @@ def test_plant_references_follow_the_models() -> None:
     vent = pta_vent_s(PtaParams(), 50.0)
     assert 0.25 < vent < 0.6  # 90 % of the vent stroke takes 0.28 s (docs/plants.md); 1 deg from the stop more
     assert pta_vent_s(PtaParams(), 50.0, closed_within_deg=0.1) > vent
+    # the angle along the same VENT stroke: above 1 deg from the stop a millisecond before, within it at
+    # the closing time (what pta_sensor_fault judges when the stop is out of reach in its window)
+    stop = PtaParams().lower_stop_deg
+    assert pta_vent_angle(PtaParams(), 50.0, vent - 0.001) > stop + 1.0 >= pta_vent_angle(PtaParams(), 50.0, vent)
+    assert pta_vent_angle(PtaParams(), 52.5, 0.3) > pta_vent_angle(PtaParams(), 50.0, 0.3)
 
 
 def test_profiles() -> None:

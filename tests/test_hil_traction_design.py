@@ -13,7 +13,7 @@ import re
 import numpy as np
 import pytest
 
-from canhil.scenario import load_scenarios
+from canhil.runner.scenario import load_scenarios
 from hil_tests.traction_scenarios import DESIGNS, DRY, TractionDesign
 from plant_emulator import TractionParams, peak_hold_authority
 from plant_emulator.traction import TIRE_CURVES
@@ -70,3 +70,37 @@ def test_speed_window_brackets_the_peak_force_launch() -> None:
     assert set(surfaces) == {"SNOW"}
     assert hi[-1] == pytest.approx(5.0 + accel * t[-1], rel=0.01)  # drag is small at 5-7 m/s
     assert lo[-1] == pytest.approx(5.0 + 0.5 * accel * t[-1], rel=0.01)
+
+
+def _paired_log(truth_phase_s: float, change_s: float = 1.5, duration_s: float = 3.0):
+    """A log whose estimate is exact but one truth frame late, the surface (force 7000 N -> 476 N)
+    changing at the first truth frame from ``change_s``; estimates at 10 ms + 5.5 ms, truth at
+    10 ms + ``truth_phase_s``."""
+    from pathlib import Path
+
+    from canhil.logdata import LogData, MessageLog
+
+    n = int(duration_s / 0.01)
+    t_truth = np.arange(n) * 0.01 + truth_phase_s
+    new = t_truth >= change_s
+    force = np.where(new, 476.0, 7000.0)
+    truth = MessageLog("Plant_Truth", t_truth, {"TireForce": force, "TireForceMax": np.where(new, 476.0, 7600.0),
+                                                "Surface": np.where(new, 3.0, 0.0)})
+    t_est = np.arange(n) * 0.01 + 0.0055
+    seen = np.clip(np.searchsorted(t_truth, t_est, side="right") - 1, 0, n - 1)
+    est = MessageLog("ECU_Estimates", t_est, {"TireForceEstimate": force[seen]})
+    return LogData(Path("synthetic"), {"Plant_Truth": truth, "ECU_Estimates": est}, 0.0, duration_s, 0, 0, 0, 2 * n)
+
+
+@pytest.mark.parametrize("truth_phase_s", [0.0037, 0.008], ids=["truth-before-estimate", "truth-after-estimate"])
+def test_force_estimate_error_pairs_across_a_surface_change(truth_phase_s: float) -> None:
+    """An estimate sent just before a surface change is not judged against the new surface.
+
+    In real time the plant's and the ECU's frames come from two processes with jittered phases:
+    the truth frame nearest an estimate sent just before the change can be the first one after it
+    (here 2.5 ms after), which once made the exact-but-causal estimate read 13.7 x TireForceMax off
+    for that frame (RMS 0.94 in traction_mu_jump at x1 real time, 0.11 in virtual time)."""
+    from hil_tests.traction_scenarios import force_estimate_error
+
+    rel, err = force_estimate_error(_paired_log(truth_phase_s))
+    assert rel < 1e-9 and err < 1e-6

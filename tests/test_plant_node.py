@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -227,8 +228,11 @@ def test_cli_runs_a_plant_and_closes_its_log(tmp_path: Path,
                  "--duration", "0.3", "--log", str(log), "--param", "tps_noise_deg=0"])
     assert code == 0
     ids = [m.arbitration_id for m in can.LogReader(str(log))]
-    assert 200 <= ids.count(0x100) <= 301  # ETC_Sensor, 1 ms (a loaded machine may skip some)
-    assert "frames sent" in capsys.readouterr().err
+    # ETC_Sensor every 1 ms, Plant_TruthThrottle every 10 ms: a loaded machine may skip activations
+    # (wall clock), but the closed log holds every frame the plant says it sent
+    assert 1 <= ids.count(0x100) <= 301 and ids.count(0x318) <= 31
+    sent = re.search(r"(\d+) frames sent", capsys.readouterr().err)
+    assert sent is not None and int(sent.group(1)) == len(ids)
 
 
 def test_cli_rejects_unknown_parameter(capsys: pytest.CaptureFixture[str]) -> None:

@@ -73,7 +73,7 @@ STARTUP_TIMEOUT_S = 300.0
 RUN_FOREVER_S = "1800"
 """``--duration`` of the node processes: they are stopped with SIGINT, this is only a backstop."""
 SETPOINT_DEG = 30.0
-LOOP_MESSAGES = ("PTA_Sensor", "Plant_TruthThrottle", "PTA_ValveCmd", "ECU_Status", "ECU_Estimates")
+LOOP_MESSAGES = ("PTA_Sensor", "Plant_TruthThrottle", "PTA_ValveCmd", "ECU_Status", "ECU_Estimates", "ECU_Debug")
 RCVBUF_BYTES = 16 << 20
 """Receive buffer of a measuring socket that is read only after the senders stop."""
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
@@ -339,62 +339,120 @@ def valve_at(changes: list[tuple[float, str]], t: float) -> str:
     return current
 
 
-def test_canplayer_replay_of_a_canhil_log_drives_the_ecu(vcan0: str, tmp_path: Path) -> None:
-    canplayer = can_utility("canplayer")
-    ecu = CanhilProcess("ecu-replay", ["ecu", "pta", *BUS_ARGS, "--duration", RUN_FOREVER_S], tmp_path)
+MAX_REPLAY_SCALE = 8
+"""The slowest replay: canplayer's log timing and the ECU's clock stretched by this factor."""
+
+
+@dataclass
+class Replay:
+    """What the ECU did while canplayer replayed the log at a time scale (times in scenario seconds)."""
+
+    scale: int
+    sensors: int
+    span_s: float
+    statuses: list[tuple[float, dict[str, Any]]]
+    valves: list[tuple[float, str]]
+    summary: str
+    input_gap_s: float
+    """The longest gap between replayed PTA_Sensor frames at a receiver on vcan0."""
+    ecu_gap_s: float
+    """The longest gap between the ECU's PTA_ValveCmd frames during the replay."""
+
+    @property
+    def held_time(self) -> bool:
+        """Neither the replay nor the ECU was ever late by the input timeout (3 cycles): a timeout
+        in such a run would be the ECU's right answer to a machine that did not hold the time scale."""
+        limit = 3 * NET["PTA_Sensor"].cycle_time_ns * 1e-9  # type: ignore[operator]
+        return self.input_gap_s <= limit and self.ecu_gap_s <= limit
+
+
+def replay_to_ecu(canplayer: str, frames: list[tuple[int, Frame]], scale: int, tmp_path: Path) -> Replay:
+    """Replay ``frames``' plant and tester frames with canplayer, time stretched by ``scale``, to a fresh
+    ``canhil ecu pta`` process running at the same time scale, and record its answer on vcan0."""
+    extra = [] if scale == 1 else ["--time-scale", str(scale)]
+    ecu = CanhilProcess(f"ecu-replay-x{scale}", ["ecu", "pta", *BUS_ARGS, "--duration", RUN_FOREVER_S, *extra],
+                        tmp_path)
     try:
-        frames = virtual_pta_run()
-        replay = tmp_path / "replay.log"
+        replay = tmp_path / f"replay-x{scale}.log"
         ids = {frame_id(name) for name in REPLAYED}
-        with BusLog(replay, channel=vcan0) as log:
+        with BusLog(replay, channel=CHANNEL) as log:
             for t_ns, frame in frames:
                 if frame.arbitration_id in ids and frame.sender != "ECU":
-                    log.write(t_ns, frame)
-        sensor_t0 = next(t for t, f in frames if f.arbitration_id == frame_id("PTA_Sensor")) * 1e-9
-        virtual_valve = [(t * 1e-9 - sensor_t0, NET["PTA_ValveCmd"].decode(f.data, choices=True)["Valve"])
-                         for t, f in frames if f.arbitration_id == frame_id("PTA_ValveCmd")]
-
+                    log.write(t_ns * scale, frame)
         watched = [frame_id(n) for n in ("ECU_Status", "PTA_ValveCmd", "PTA_Sensor", "Driver_Cmd")]
         filters: list[can.typechecking.CanFilter] = [{"can_id": i, "can_mask": 0x7FF} for i in watched]
-        with socketcan_bus(vcan0, can_filters=filters) as bus:
+        with socketcan_bus(CHANNEL, can_filters=filters) as bus:
             enlarge_receive_buffer(bus)
             # Without inputs the ECU stays out of closed loop and says why.
             wait_for(bus, status_is("INIT", FaultTimeout=1), [ecu], "ECU_Status INIT with FaultTimeout=1")
             drain(bus, idle_s=0.0, max_s=1.0)
             player = subprocess.run([canplayer, "-I", str(replay)], capture_output=True, text=True,
-                                    timeout=REPLAY_S + TOOL_TIMEOUT_S)
+                                    timeout=REPLAY_S * scale + TOOL_TIMEOUT_S)
             assert player.returncode == 0, player.stderr
             # The ECU goes on sending: read what is queued plus the time it needs to time the
             # inputs out (3 cycles) and to report it.
-            received = drain(bus, idle_s=0.5, max_s=3.0)
+            received = drain(bus, idle_s=0.5 * scale, max_s=3.0 * scale)
         ecu.check_running()
         summary = ecu.stop().strip().splitlines()[-1]
     finally:
         ecu.kill()
-    print(f"canplayer: {summary}")
-
-    sensors = [m for m in received if m.arbitration_id == frame_id("PTA_Sensor")]
-    replayed_sensors = sum(1 for _, f in frames if f.arbitration_id == frame_id("PTA_Sensor"))
-    assert len(sensors) == replayed_sensors
-    t0, t_end = sensors[0].timestamp, sensors[-1].timestamp
-    statuses = [(m.timestamp - t0, decode(m)[1]) for m in received if m.arbitration_id == frame_id("ECU_Status")]
-    valves = [(m.timestamp - t0, decode(m)[1]["Valve"]) for m in received
+    sensors = [m.timestamp for m in received if m.arbitration_id == frame_id("PTA_Sensor")]
+    t0, t_end = sensors[0], sensors[-1]
+    statuses = [((m.timestamp - t0) / scale, decode(m)[1]) for m in received
+                if m.arbitration_id == frame_id("ECU_Status")]
+    valve_stamps = [m.timestamp for m in received if m.arbitration_id == frame_id("PTA_ValveCmd")]
+    valves = [((m.timestamp - t0) / scale, decode(m)[1]["Valve"]) for m in received
               if m.arbitration_id == frame_id("PTA_ValveCmd")]
-    during = [v for t, v in statuses if 0.1 <= t <= t_end - t0]
-    after = [v for t, v in statuses if t > t_end - t0 + 0.1]
+    during_valves = [t for t in valve_stamps if t0 <= t <= t_end]
+    return Replay(scale, len(sensors), (t_end - t0) / scale, statuses, valves, summary,
+                  float(np.max(np.diff(sensors))) / scale if len(sensors) > 1 else math.inf,
+                  float(np.max(np.diff(during_valves))) / scale if len(during_valves) > 1 else math.inf)
 
+
+def test_canplayer_replay_of_a_canhil_log_drives_the_ecu(vcan0: str, tmp_path: Path) -> None:
+    """canplayer replays a virtual-time PTA run's plant and tester frames to a ``canhil ecu pta`` process:
+    the ECU closes the loop on them, follows the setpoints, commands the valves the virtual-time ECU
+    commanded, and times the inputs out when the replay ends.
+
+    A replay in which the input or the ECU was late by the input timeout (3 cycles: a descheduled
+    virtual CPU) did not hold its time scale; it is run again with canplayer's timing and the ECU's
+    clock both stretched by twice the factor, up to :data:`MAX_REPLAY_SCALE`, each retry printed.
+    The verdicts are judged on the first replay that held its time scale (or the slowest one).
+    """
+    canplayer = can_utility("canplayer")
+    frames = virtual_pta_run()
+    sensor_t0 = next(t for t, f in frames if f.arbitration_id == frame_id("PTA_Sensor")) * 1e-9
+    virtual_valve = [(t * 1e-9 - sensor_t0, NET["PTA_ValveCmd"].decode(f.data, choices=True)["Valve"])
+                     for t, f in frames if f.arbitration_id == frame_id("PTA_ValveCmd")]
+    replayed_sensors = sum(1 for _, f in frames if f.arbitration_id == frame_id("PTA_Sensor"))
+    scale = 1
+    notes: list[str] = []
+    while True:
+        run = replay_to_ecu(canplayer, frames, scale, tmp_path)
+        assert run.sensors == replayed_sensors  # every replayed frame on the bus, whatever the timing
+        gaps = (f"longest input gap {1e3 * run.input_gap_s:.1f} ms, longest ECU PTA_ValveCmd gap "
+                f"{1e3 * run.ecu_gap_s:.1f} ms (scenario time)")
+        if run.held_time or scale >= MAX_REPLAY_SCALE:
+            notes.append(f"x{scale}: {gaps}: {'held' if run.held_time else 'did not hold'} the time scale")
+            break
+        notes.append(f"x{scale}: {gaps}: did not hold the time scale, x{2 * scale}")
+        scale *= 2
+    print(f"canplayer: {run.summary}\ncanplayer: " + "; ".join(notes))
+
+    during = [v for t, v in run.statuses if 0.1 <= t <= run.span_s]
+    after = [v for t, v in run.statuses if t > run.span_s + 0.1]
     closed = sum(1 for v in during if v["Mode"] == "CLOSED_LOOP") / max(len(during), 1)
     followed: list[float] = []
     for v in during:
         if v["Mode"] == "CLOSED_LOOP" and (not followed or v["Setpoint"] != followed[-1]):
             followed.append(v["Setpoint"])
-    in_window = [(t, v) for t, v in valves if 0.1 <= t <= t_end - t0]
+    in_window = [(t, v) for t, v in run.valves if 0.1 <= t <= run.span_s]
     agree = sum(1 for t, v in in_window if v == valve_at(virtual_valve, t)) / max(len(in_window), 1)
     counts = {state: sum(1 for _, v in in_window if v == state) for state in ("VACUUM", "VENT", "HOLD")}
-    print(f"canplayer: {len(sensors)} PTA_Sensor frames replayed over {t_end - t0:.2f} s; ECU in CLOSED_LOOP "
-          f"{100 * closed:.0f} % of its status frames; setpoints followed {followed}; valve commands {counts}, "
-          f"{100 * agree:.0f} % equal to the virtual-time ECU's at the same time")
-    assert closed >= 0.9
+    print(f"canplayer x{scale}: {run.sensors} PTA_Sensor frames replayed over {run.span_s:.2f} s of scenario "
+          f"time; ECU in CLOSED_LOOP {100 * closed:.0f} % of its status frames; setpoints followed {followed}; "
+          f"valve commands {counts}, {100 * agree:.0f} % equal to the virtual-time ECU's at the same time")
+    assert closed >= 0.9, notes
     assert followed == list(REPLAY_SETPOINTS)
     # The valve answers the replayed throttle: open (VACUUM) towards 40 deg, release (VENT) towards 20.
     assert any(v == "VACUUM" for t, v in in_window if REPLAY_TIMES[1] < t < REPLAY_TIMES[1] + 0.3)
@@ -436,8 +494,8 @@ def node_time_scale(scenario: str) -> tuple[int, str]:
     """1 where this machine runs the scenario's loop in real time, else a slow-motion factor for the
     node commands: twice what ``--time-scale auto`` would start the scenario at (in the tier's VM
     the first choice fell short by a factor of two: real-bus I/O under emulation)."""
-    from canhil.rtrun import choose_time_scale
-    from canhil.scenario import RunConfig, load_scenarios
+    from canhil.runner.rtrun import choose_time_scale
+    from canhil.runner.scenario import RunConfig, load_scenarios
 
     scale, why = choose_time_scale(load_scenarios()[scenario], RunConfig(), None)
     return (1, why) if scale == 1 else (2 * scale, why)
@@ -472,24 +530,38 @@ class NodePair:
     """Slow-motion factor of both nodes (1: real time)."""
     notes: list[str]
 
+    restart: Callable[[int], NodePair] | None = None
+    """Start the same pair again at (at least) the given factor (set by :func:`start_node_pair`)."""
+
     def kill(self) -> None:
         for process in (self.ecu, self.plant):
             process.kill()
 
+    def slow_down(self, why: str) -> None:
+        """Stop both nodes and start them again at twice the factor, in place; ``why`` goes to ``notes``."""
+        assert self.restart is not None
+        self.notes.append(f"x{self.scale}: {why}: restarted at x{2 * self.scale}")
+        self.kill()
+        fresh = self.restart(2 * self.scale)
+        self.plant, self.ecu, self.scale = fresh.plant, fresh.ecu, fresh.scale
+        self.notes.extend(fresh.notes)
+
 
 def start_node_pair(plant_args: Sequence[str], ecu_args: Sequence[str], log_dir: Path, scenario: str,
-                    watched: Sequence[str], *, through_environment: bool = False) -> NodePair:
+                    watched: Sequence[str], *, through_environment: bool = False, min_scale: int = 1) -> NodePair:
     """Start the pair, wait for ``CLOSED_LOOP``, and check that it keeps up: the median period of every
     ``watched`` message within :data:`KEEP_UP_PERIOD` of its cycle (times the slow-motion factor).
 
     The factor starts at :func:`node_time_scale` and doubles (up to :data:`MAX_NODE_SCALE`) while the
     pair does not keep up, from the pair's own frames on the bus; the decisions are in ``notes``.
     ``through_environment``: the factor goes to ``$CANHIL_TIME_SCALE`` and the commands stay as given.
+    ``min_scale``: start at this factor at least (a restart after the pair fell behind in a test).
     """
     from canhil.cli.common import TIME_SCALE_ENV
 
     scale, why = node_time_scale(scenario)
-    notes = [why]
+    notes = [why] if scale >= min_scale else [f"{why}; at least x{min_scale} asked"]
+    scale = max(scale, min_scale)
     while True:
         env = None
         extra: list[str] = []
@@ -511,6 +583,9 @@ def start_node_pair(plant_args: Sequence[str], ecu_args: Sequence[str], log_dir:
         text = ", ".join(f"{m} {p:.2f} ms" for m, p in periods.items())
         if not slow or scale >= MAX_NODE_SCALE:
             notes.append(f"x{scale}: median periods {text}: {'kept up' if not slow else 'did not keep up'}")
+            pair.restart = lambda at_least: start_node_pair(plant_args, ecu_args, log_dir, scenario, watched,
+                                                            through_environment=through_environment,
+                                                            min_scale=at_least)
             return pair
         notes.append(f"x{scale}: median periods {text}: did not keep up, x{2 * scale}")
         pair.kill()
@@ -612,55 +687,86 @@ CAPTURE_S = 3.0
 
 
 def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str]:
-    """``canhil ARGV`` in this process: exit code and stdout."""
-    capsys.readouterr()
+    """``canhil ARGV`` in this process: exit code and stdout (what the test printed before stays in its output)."""
+    earlier = capsys.readouterr().out
     code = main(list(argv))
-    return code, capsys.readouterr().out
+    out = capsys.readouterr().out
+    print(earlier, end="")
+    return code, out
 
 
-def test_candump_capture_of_the_loop_reads_in_decode_and_stats(
-    pta_loop: NodePair, tmp_path: Path, capsys: pytest.CaptureFixture[str],
-) -> None:
+MAX_CAPTURE_RETRIES = 2
+"""Slow-motion retries of the candump capture when the loop fell behind during it (each one reported)."""
+
+
+def candump_capture(pair: NodePair, capture: Path, frames: int) -> None:
+    """``candump -L -n FRAMES vcan0`` into ``capture`` while the pair runs."""
     candump = can_utility("candump")
-    frames = round(CAPTURE_S / 0.010) * len(LOOP_MESSAGES)
-    capture = tmp_path / "capture.log"
     before = raw_receivers(CHANNEL)
     with capture.open("w") as out:
         dump = subprocess.Popen([candump, "-L", "-n", str(frames), CHANNEL], stdout=out, stderr=subprocess.PIPE,
                                 text=True)
         try:
             wait_for_new_receiver(CHANNEL, before)
-            _, stderr = dump.communicate(timeout=CAPTURE_S * pta_loop.scale + TOOL_TIMEOUT_S)
+            _, stderr = dump.communicate(timeout=CAPTURE_S * pair.scale + TOOL_TIMEOUT_S)
         finally:
             if dump.poll() is None:
                 dump.kill()
                 dump.communicate()
     assert dump.returncode == 0, stderr
-    pta_loop.plant.check_running()
-    pta_loop.ecu.check_running()
+    pair.plant.check_running()
+    pair.ecu.check_running()
 
-    code, text = run_cli(capsys, "stats", "--json", "--no-progress", str(capture))
-    assert code == 0
-    stats = json.loads(text)
-    assert stats["frames"] == frames
-    assert stats["unknown_ids"] == {} and stats["error_frames"] == 0
-    by_name = {m["message"]: m for m in stats["messages"]}
-    assert sorted(by_name) == sorted(LOOP_MESSAGES)
+
+def test_candump_capture_of_the_loop_reads_in_decode_and_stats(
+    pta_loop: NodePair, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    """candump's capture of the running loop reads in ``canhil stats`` and ``canhil decode``: every frame
+    intact, no counter repeated or jumping, and the periods the DBC's cycles.
+
+    The periods are wall-clock properties of this machine, judged from the capture's kernel timestamps.
+    A capture whose median period of a message is more than 10 % over its cycle (the loop fell behind
+    while candump ran: a descheduled virtual CPU) is a capture of a loop that did not hold its time
+    scale; its timing-independent checks still apply, and the pair restarts at twice the factor and is
+    captured again (at most :data:`MAX_CAPTURE_RETRIES` times), each retry printed with its reason.
+    """
+    frames = round(CAPTURE_S / 0.010) * len(LOOP_MESSAGES)
+    capture = tmp_path / "capture.log"
+    for attempt in range(MAX_CAPTURE_RETRIES + 1):
+        candump_capture(pta_loop, capture, frames)
+        code, text = run_cli(capsys, "stats", "--json", "--no-progress", str(capture))
+        assert code == 0
+        stats = json.loads(text)
+        assert stats["frames"] == frames
+        assert stats["unknown_ids"] == {} and stats["error_frames"] == 0
+        by_name = {m["message"]: m for m in stats["messages"]}
+        assert sorted(by_name) == sorted(LOOP_MESSAGES)
+        behind: list[str] = []
+        for name in LOOP_MESSAGES:
+            m = by_name[name]
+            print(f"candump x{pta_loop.scale} {name:<19s} {m['count']:4d} frames, period mean "
+                  f"{m['period_mean_ms']:6.3f} ms, p50 {m['period_p50_ms']:6.3f}, p99 {m['period_p99_ms']:6.3f}, "
+                  f"max {m['period_max_ms']:7.3f}, stdev {m['jitter_ms']:6.3f} ms; {m['cycle_violations']} periods "
+                  f"> 1.5 cycles, {m['timeouts']} > 3 cycles")
+            assert m["e2e"], name
+            # Timing-independent: every frame intact, and (one process sends each message, a late
+            # activation sends late or skips, it never reuses a counter) no counter repeated or jumping.
+            assert (m["crc_errors"], m["counter_repeated"], m["dlc_mismatches"]) == (0, 0, 0), (name, m)
+            assert (m["lost_frames"], m["counter_jumps"]) == (0, 0), (name, m)
+            cycle_ms = pta_loop.scale * m["cycle_ms"]  # wall clock: slow motion stretches it
+            if m["period_p50_ms"] > KEEP_UP_PERIOD * cycle_ms:
+                behind.append(f"{name} median period {m['period_p50_ms']:.2f} ms > {KEEP_UP_PERIOD:g} x {cycle_ms:g}")
+        if not behind or attempt == MAX_CAPTURE_RETRIES or pta_loop.scale >= MAX_NODE_SCALE:
+            break
+        pta_loop.slow_down("the loop fell behind during the candump capture (" + "; ".join(behind) + ")")
+        time.sleep(1.0 * pta_loop.scale)  # settle again, as the fixture does
+    print("pta loop: " + "; ".join(pta_loop.notes))
     for name in LOOP_MESSAGES:
         m = by_name[name]
-        print(f"candump {name:<19s} {m['count']:4d} frames, period mean {m['period_mean_ms']:6.3f} ms, "
-              f"p50 {m['period_p50_ms']:6.3f}, p99 {m['period_p99_ms']:6.3f}, max {m['period_max_ms']:7.3f}, "
-              f"stdev {m['jitter_ms']:6.3f} ms; {m['cycle_violations']} periods > 1.5 cycles, "
-              f"{m['timeouts']} > 3 cycles")
-        assert m["e2e"], name
-        # Timing-independent: every frame intact, and (one process sends each message, a late
-        # activation sends late or skips, it never reuses a counter) no counter repeated or jumping.
-        assert (m["crc_errors"], m["counter_repeated"], m["dlc_mismatches"]) == (0, 0, 0), (name, m)
-        assert (m["lost_frames"], m["counter_jumps"]) == (0, 0), (name, m)
         # Timing: the median period is the DBC cycle; the mean allows a descheduled virtual CPU.
-        cycle_ms = pta_loop.scale * m["cycle_ms"]  # wall clock: slow motion stretches it
-        assert m["period_p50_ms"] == pytest.approx(cycle_ms, rel=0.10), (name, m)
-        assert m["period_mean_ms"] == pytest.approx(cycle_ms, rel=0.25), (name, m)
+        cycle_ms = pta_loop.scale * m["cycle_ms"]
+        assert m["period_p50_ms"] == pytest.approx(cycle_ms, rel=0.10), (name, m, pta_loop.notes)
+        assert m["period_mean_ms"] == pytest.approx(cycle_ms, rel=0.25), (name, m, pta_loop.notes)
         assert m["count"] >= 0.5 * frames / len(LOOP_MESSAGES), (name, m)
 
     csv_path = tmp_path / "capture.csv"

@@ -8,7 +8,7 @@ import pytest
 
 from canhil.cli import main
 from canhil.errors import UserError
-from canhil.sweep import cases, parse_sweep, run_dask, run_local
+from canhil.runner.sweep import cases, parse_sweep, run_dask, run_local
 
 
 def test_grid_and_ranges() -> None:

@@ -108,8 +108,9 @@ def test_silence_is_a_timeout_and_the_counter_resyncs(tmp_path: Path, capsys: py
 
 def test_dlc_mismatch_and_unknown_ids(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     messages = synthetic_messages(48, seed=2)
-    short = messages[13]  # a PTA_ValveCmd frame, 7 bytes instead of 8
-    messages[13] = can.Message(timestamp=short.timestamp, arbitration_id=short.arbitration_id,
+    index = next(i for i, m in enumerate(messages) if i > 5 and m.arbitration_id == 0x090)
+    short = messages[index]  # a PTA_ValveCmd frame, 7 bytes instead of 8
+    messages[index] = can.Message(timestamp=short.timestamp, arbitration_id=short.arbitration_id,
                                is_extended_id=False, data=bytes(short.data[:7]), channel=0)
     messages.insert(5, can.Message(timestamp=messages[4].timestamp + 1e-5, arbitration_id=0x7AB,
                                    is_extended_id=False, data=b"\0", channel=0))
@@ -197,6 +198,9 @@ def test_e2e_profile_matches_the_codec() -> None:
     for message in db.messages:
         codec = net[message.name]
         profile = e2e_profile(message, MessagePlan(message))
+        if not codec.protected:  # the ISO-TP diagnostic messages
+            assert profile is None, message.name
+            continue
         assert profile is not None and profile.data_id == codec.data_id
         payloads = [codec.encode({f.name: 0.0 if f.minimum is None else f.minimum for f in codec.signal_fields},
                                  c, clamp=True) for c in range(16)]

@@ -41,7 +41,8 @@ class Sender(Node):
         super().__init__(network, name)
         self.repeat = repeat or {}
         for codec in network.sent_by(name):
-            self.transmit(codec.name, self._producer(codec))
+            if codec.cycle_time_ns is not None:  # the diagnostic messages are sent on request only
+                self.transmit(codec.name, self._producer(codec))
 
     def _producer(self, codec):
         times = self.repeat.get(codec.name, set())
@@ -73,7 +74,7 @@ def synthetic_messages(n: int, seed: int = 0, extras: bool = False) -> list[can.
     """
     net = Network()
     rng = np.random.default_rng(seed)
-    codecs = list(net.messages.values())
+    codecs = [c for c in net.messages.values() if c.protected]  # not the on-request diagnostic frames
     out = []
     for i in range(n):
         codec = codecs[i % len(codecs)]

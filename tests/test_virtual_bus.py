@@ -235,22 +235,48 @@ def test_error_frames_retransmit_and_lead_to_bus_off(network: Network) -> None:
     rt = VirtualRuntime([Talker(network), Listener(network)], faults=plan, listeners=[rec], seed=5)
     rt.run(0.05)
     errors = [t for t, f in rec.frames if f.is_error]
-    # every attempt in the window fails and is retried at once: TEC grows by 8
-    # each time; the node would be bus-off after 32 (TEC > 255)
+    # every attempt in the window fails and is retried at once: TEC grows by 8 each time, too few
+    # times in 2 ms to pass 255; the frame goes through when the window closes, nothing is lost
     assert rt.bus.stats.error_frames == len(errors) >= 8
     assert rt.bus.stats.busoff_events == 0
     assert min(errors) >= 10 * ms and max(errors) < 12.3 * ms
     assert rt.bus.tec["PLANT"] == 8 * len(errors) - len([t for t, f in rec.frames
                                                           if not f.is_error and t > 12 * ms])
-    # the frame was retransmitted when the window closed: no ETC_Sensor lost
     assert rt.bus.stats.per_id[0x100] == 50
+
+    # errors for 20 ms: bus-off after the 32nd error (TEC 256 > 255), recovery after 128 x 11
+    # recessive bits (the bus is idle: the other node sends nothing), TEC 0, then the same again
+    plan = FaultPlan([ErrorFrames(frozenset({0x100}), 1.0, Window(10 * ms, 30 * ms))])
+    rec = FrameRecorder()
+    rt = VirtualRuntime([Talker(network), Listener(network)], faults=plan, listeners=[rec], seed=5)
+    rt.run(0.05)
+    errors = [t for t, f in rec.frames if f.is_error]
+    offs = rt.bus.busoff_log
+    assert len(offs) >= 2 and rt.bus.stats.busoff_events == len(offs)
+    since = 0
+    for node, off, on in offs:
+        assert node == "PLANT"
+        assert len([t for t in errors if since < t <= off + 8 * BIT_NS]) == 32
+        assert on - off == 128 * 11 * BIT_NS
+        assert not [t for t, f in rec.frames if off + 8 * BIT_NS < t < on]  # after its error delimiter
+        since = on
+    assert rt.bus.stats.busoff_recoveries == len(offs)
+    # TEC counted from 0 again at the last recovery
+    assert rt.bus.tec["PLANT"] == 8 * len([t for t in errors if t > since]) - len(
+        [t for t, f in rec.frames if not f.is_error and t > min(t for t in errors if t > since)])
+    # frames resume after the window: the backlog of the last error phase, then one per ms; the ones
+    # handed over while bus-off are lost, every other one is sent
+    data = [t for t, f in rec.frames if not f.is_error]
+    assert len([t for t in data if t > 35 * ms]) == 15
+    assert rt.bus.stats.per_id[0x100] + rt.bus.stats.lost_busoff == 50
 
 
 def test_persistent_errors_take_the_transmitter_bus_off(network: Network) -> None:
     ms = 1_000_000
     plan = FaultPlan([ErrorFrames(frozenset({0x100}), 1.0, Window(10 * ms, 30 * ms))])
     rec = FrameRecorder()
-    rt = VirtualRuntime([Talker(network), Listener(network)], faults=plan, listeners=[rec], seed=5)
+    listener = Listener(network)
+    rt = VirtualRuntime([Talker(network), listener], faults=plan, listeners=[rec], seed=5)
     rt.run(0.05)
     errors = [t for t, f in rec.frames if f.is_error]
     assert rt.bus.stats.busoff_events >= 1
@@ -259,6 +285,8 @@ def test_persistent_errors_take_the_transmitter_bus_off(network: Network) -> Non
     data_times = [t for t, f in rec.frames if not f.is_error and f.arbitration_id == 0x100]
     gap = max(b - a for a, b in zip(data_times, data_times[1:], strict=False))
     assert gap > 3 * ms
+    # the listener's monitor times out while the transmitter is bus-off
+    assert any(not ok for t, ok in listener.validity if 10 * ms < t)
 
 
 def test_bus_off_fault_silences_a_node_for_its_recovery_time(network: Network) -> None:
@@ -316,3 +344,24 @@ def test_frame_on_the_bus_is_committed_when_a_higher_priority_one_is_queued(netw
     VirtualRuntime([LateQueuer(network), Burst(network, "B", [])], listeners=[rec]).run(0.01)
     # 0x300 started at t = 0 and ends after ~250 us; 0x010 queued at 100 us waits for it
     assert [f.arbitration_id for _, f in rec.frames] == [0x300, 0x010]
+
+
+def test_freeze_repeats_the_last_payload_only_the_counter_check_sees_it(network: Network) -> None:
+    ms = 1_000_000
+    plan = parse_faults("freeze:id=ETC_Sensor,start=0.010,end=0.015", network)
+    rec = FrameRecorder()
+    listener = Listener(network)
+    rt = VirtualRuntime([Talker(network), listener], faults=plan, listeners=[rec])
+    rt.run(0.03)
+    sensor = [(t, f.data) for t, f in rec.frames if f.arbitration_id == 0x100]
+    frozen = [d for t, d in sensor if 10 * ms <= t < 15 * ms]  # sent 10-14 ms, delivered a frame later
+    before = [d for t, d in sensor if t < 10 * ms][-1]
+    assert frozen and all(d == before for d in frozen)  # the stale frame, CRC and counter included
+    assert rt.bus.stats.frozen == len(frozen)
+    errors = listener.monitor.errors
+    # every stale frame is a repeated counter, but the first one after the 3-cycle timeout, which only
+    # resynchronises the counter (one good frame: still not valid)
+    assert errors["crc"] == 0 and errors["counter_repeated"] == len(frozen) - 1
+    # invalid while frozen, valid again two fresh frames later
+    assert not [ok for t, ok in listener.validity if 10.5 * ms < t < 15 * ms and ok]
+    assert all(ok for t, ok in listener.validity if t > 18 * ms)

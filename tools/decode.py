@@ -547,6 +547,12 @@ def decode_log(
     except BaseException:
         sink.abort()
         raise
+    counts = decoder.counts
+    if counts.frames and not counts.decoded and not messages and not signals:
+        # frames, but not one of them decodes: the wrong DBC (or the wrong log), not an empty result
+        sink.abort()
+        raise UserError(f"{name}: none of the {counts.frames} frames is a message of the DBC; "
+                        "is --dbc the log's network?")
     sink.close()
     return DecodeResult(decoder.counts.frames, decoder.counts.decoded, dict(decoder.counts.per_message))
 

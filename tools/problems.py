@@ -11,7 +11,9 @@ Exit codes of ``canhil decode | stats | plot``:
 * 0: done (problems, if any, printed as warnings);
 * 1: done, but there were problems and ``--strict`` was given;
 * 2: a user error (missing or malformed DBC, log missing or unreadable,
-  unknown format, bad option);
+  unknown format, bad option; a log from which not one CAN frame can be read,
+  whatever its suffix; for ``decode``, a log none of whose frames is a message
+  of the DBC);
 * 130: interrupted.
 """
 
@@ -33,6 +35,8 @@ GARBAGE = "garbage bytes"
 TRUNCATED = "truncated file"
 EMPTY = "empty log"
 SHORT = "frame shorter than its message"
+LONG = "frame longer than its message"
+FD_CLASSIC = "CAN FD frame of a classic message"
 UNKNOWN_ID = "unknown id"
 ERROR_FRAME = "error frame"
 REMOTE_FRAME = "remote frame"

@@ -27,7 +27,6 @@ with file and line or object number, and reading goes on.
 
 from __future__ import annotations
 
-import gzip
 import itertools
 import os
 import struct
@@ -204,36 +203,95 @@ def _sniff(head: bytes) -> str:
 
 
 class _SafeGzip:
-    """A gzip stream whose damage (truncation, bad data) ends it as a problem, not an exception."""
+    """A gzip stream whose damage (truncation, bad data) ends it as a problem, not an exception.
 
-    def __init__(self, gz: gzip.GzipFile, name: str, problems: Problems) -> None:
-        self.gz = gz
+    Inflated here with :func:`zlib.decompressobj` rather than :class:`gzip.GzipFile`,
+    which drops the data it has buffered when the stream turns out to be cut:
+    every byte that inflates before the damage is returned, so a log cut short
+    keeps all its complete lines and objects. Concatenated members are read
+    in turn. Until the first byte has inflated, damage raises (the file is not
+    gzip at all).
+    """
+
+    _BLOCK = 1 << 20
+
+    def __init__(self, raw: BinaryIO, name: str, problems: Problems) -> None:
+        self.raw = raw
         self.name = name
         self.problems = problems
         self.failed = False
+        self._z = zlib.decompressobj(16 + zlib.MAX_WBITS)
+        self._buf = bytearray()
+        self._pos = 0
+        self._eof = False
+        self._inflated = 0
 
-    def _guard(self, op: Callable[[], bytes]) -> bytes:
-        if self.failed:
-            return b""
-        try:
-            return op()
-        except (EOFError, OSError, zlib.error) as exc:
-            self.failed = True
-            self.problems.add(pk.TRUNCATED, self.name, "",
-                              f"gzip stream ends early or is damaged ({exc}); read what came before")
-            return b""
+    def _problem(self, why: str) -> None:
+        self.failed = True
+        self._eof = True
+        self.problems.add(pk.TRUNCATED, self.name, "",
+                          f"gzip stream ends early or is damaged ({why}); read what came before")
+
+    def _inflate(self, data: bytes) -> None:
+        while data:
+            try:
+                out = self._z.decompress(data)
+            except zlib.error as exc:
+                if not self._inflated:
+                    raise
+                self._problem(str(exc))
+                return
+            self._inflated += len(out)
+            self._buf += out
+            if not self._z.eof:
+                return
+            data = self._z.unused_data
+            if not data.strip(b"\0"):
+                return  # zero padding after the last member, as gzip allows
+            self._z = zlib.decompressobj(16 + zlib.MAX_WBITS)
+
+    def _fill(self, want: int) -> None:
+        """Inflate until ``want`` bytes are buffered (``-1``: all) or the stream ends."""
+        while not self._eof and (want < 0 or len(self._buf) - self._pos < want):
+            chunk = self.raw.read(self._BLOCK)
+            if not chunk:
+                self._eof = True
+                if not self._z.eof:
+                    self._buf += self._z.flush()
+                    self._problem("Compressed file ended before the end-of-stream marker was reached")
+                return
+            self._inflate(chunk)
+        if self._pos > self._BLOCK:
+            del self._buf[: self._pos]
+            self._pos = 0
 
     def read(self, size: int = -1) -> bytes:
-        return self._guard(lambda: self.gz.read(size))
+        self._fill(size)
+        end = len(self._buf) if size < 0 else min(len(self._buf), self._pos + size)
+        return self._take(end)
+
+    def _take(self, end: int) -> bytes:
+        with memoryview(self._buf) as view:
+            out = bytes(view[self._pos:end])
+        self._pos = end
+        return out
 
     def readline(self, size: int = -1) -> bytes:
-        return self._guard(lambda: self.gz.readline(size))
+        while True:
+            nl = self._buf.find(b"\n", self._pos)
+            if nl >= 0 or self._eof:
+                end = nl + 1 if nl >= 0 else len(self._buf)
+                if size >= 0:
+                    end = min(end, self._pos + size)
+                return self._take(end)
+            self._fill(len(self._buf) - self._pos + self._BLOCK)
 
     def peek(self, size: int) -> bytes:
-        return self.gz.peek(size)
+        self._fill(size)
+        return bytes(self._buf[self._pos:self._pos + size])
 
     def close(self) -> None:
-        self.gz.close()
+        self.raw.close()
 
 
 def read_log(
@@ -278,12 +336,12 @@ def read_log(
     try:
         stream: BinaryIO
         if gz:
-            gzf = gzip.GzipFile(fileobj=raw, mode="rb")
+            gzf = _SafeGzip(raw, name, problems)
             try:
-                head = gzf.peek(64)[:64]
+                head = gzf.peek(64)
             except (OSError, EOFError, zlib.error) as exc:
                 raise UserError(f"{name}: not a readable gzip file: {exc}") from None
-            stream = _SafeGzip(gzf, name, problems)  # type: ignore[assignment]
+            stream = gzf  # type: ignore[assignment]
         else:
             stream = raw
             head = raw.read(64)
@@ -292,15 +350,13 @@ def read_log(
             sniffed = _sniff(head)
             if not sniffed:
                 if not head:
-                    problems.add(pk.EMPTY, name, "", "the log is empty (0 bytes)")
-                    return
+                    raise UserError(f"{name}: the log is empty (0 bytes): no CAN frame to read")
                 raise UserError(
                     f"{name}: unknown log format {base or '(no suffix)'!r}; use one of "
                     f"{', '.join(ALL_SUFFIXES)} (optionally .gz)")
             base = sniffed
         if not head:
-            problems.add(pk.EMPTY, name, "", "the log is empty (0 bytes)")
-            return
+            raise UserError(f"{name}: the log is empty (0 bytes): no CAN frame to read")
 
         def tell() -> int:
             return raw.tell()
@@ -319,9 +375,25 @@ def read_log(
             if chunk.n:
                 yield chunk
         if frames == 0:
-            problems.add(pk.EMPTY, name, "", "the log contains no CAN frames")
+            raise UserError(no_frames_message(name, base, gz, problems))
     finally:
         raw.close()
+
+
+def no_frames_message(name: str, base: str, gz: bool, problems: Problems) -> str:
+    """Why a log that yielded no frame at all is an error (a user error: exit 2).
+
+    Whatever the suffix, a file from which not one CAN frame can be read is not
+    a log of that format (random bytes named ``.asc`` as much as ``.blf``), or
+    holds nothing: decoding or analysing it would only print an empty result.
+    """
+    fmt = f"{base}{'.gz' if gz else ''}"
+    first = next((p for p in problems.shown if p.file == name), None)
+    if first is None:
+        return f"{name}: the log contains no CAN frames (read as {fmt})"
+    where = f"{first.where}: " if first.where else ""
+    return (f"{name}: no CAN frame could be read from the log (read as {fmt}); "
+            f"first problem: {where}{first.message}")
 
 
 def read_all(path: str | Path, problems: Problems, **kwargs: Any) -> FrameChunk:
@@ -1156,17 +1228,34 @@ class PythonCanReader:
 
     def _binary(self, cls: Any, rows: _RowBuffer) -> Iterator[FrameChunk]:
         count = 0
+        tmp: str | None = None
         try:
-            reader = cls(str(self.path) if not self.gz else self.stream)
+            source = str(self.path)
+            if self.gz:
+                # python-can's MF4 and SQLite readers open a path: inflate to a scratch file first
+                import shutil
+                import tempfile
+
+                with tempfile.NamedTemporaryFile(suffix=self.fmt, prefix="canhil-", delete=False) as out:
+                    tmp = out.name
+                    shutil.copyfileobj(self.stream, out)
+                source = tmp
+            reader = cls(source)
             for msg in reader:
                 count += 1
                 self._add(rows, msg, count)
                 if len(rows) >= self.chunk_frames:
                     yield rows.chunk()
+            stop = getattr(reader, "stop", None)
+            if callable(stop):
+                stop()
         except Exception as exc:  # the whole rest of the file is lost
             shown = str(exc) or type(exc).__name__
             self.problems.add(pk.TRUNCATED if count else pk.GARBAGE, self.name, f"object {count + 1}",
                               f"python-can's {cls.__name__} stopped: {shown}")
+        finally:
+            if tmp is not None:
+                os.unlink(tmp)
 
 
 def _chain(first: list[tuple[int, str]], rest: Iterator[tuple[int, str]]) -> Iterator[tuple[int, str]]:

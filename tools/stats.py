@@ -247,9 +247,13 @@ class LogStats:
         self.timeout_factor = timeout_factor
         self.states: dict[int, _MessageState] = {}
         self.known: set[int] = set()
+        self.classic: dict[int, str] = {}
+        """Names of the DBC's classic CAN messages by key: an FD frame with their id is not them."""
         for m in db.messages:
             key = int(m.frame_id) | (1 << 31 if m.is_extended_frame else 0)
             self.known.add(key)
+            if not getattr(m, "is_fd", False):
+                self.classic[key] = m.name
             if messages is not None and m.name not in messages:
                 continue
             plan = MessagePlan(m)
@@ -258,6 +262,8 @@ class LogStats:
         self.error_frames = 0
         self.remote_frames = 0
         self.unknown: dict[int, int] = {}
+        self.fd_of_classic: dict[str, int] = {}
+        """CAN FD frames with the id of a classic message, per message (left out of its statistics)."""
         self.first_t: float | None = None
         self.last_t: float | None = None
         self.total_bits = 0
@@ -290,6 +296,12 @@ class LogStats:
         key = (chunk.arbitration_id.astype(np.uint32)
                | (chunk.is_extended.astype(np.uint32) << np.uint32(31)))
         key = np.where(data_frames, key, np.uint32(0xFFFFFFFF))
+        if chunk.is_fd.any():
+            for i in np.flatnonzero(chunk.is_fd & data_frames).tolist():
+                name = self.classic.get(int(key[i]))
+                if name is not None:
+                    self.fd_of_classic[name] = self.fd_of_classic.get(name, 0) + 1
+                    key[i] = np.uint32(0xFFFFFFFF)
         order = np.argsort(key, kind="stable")
         sk = key[order]
         bounds = np.flatnonzero(np.diff(sk)) + 1
@@ -463,6 +475,7 @@ class LogStats:
         full = complete if complete else [w["load"] for w in windows]
         return {
             "frames": self.frames, "error_frames": self.error_frames, "remote_frames": self.remote_frames,
+            "fd_frames_of_classic_messages": dict(sorted(self.fd_of_classic.items())),
             "unknown_ids": {(f"0x{k & 0x1FFFFFFF:08X}" if k >> 31 else f"0x{k:03X}"): v
                             for k, v in sorted(self.unknown.items())},
             "start": self.first_t, "duration_s": duration,
@@ -522,6 +535,9 @@ def format_report(res: dict[str, Any]) -> str:
                  for k, v in first.items() if k in names and v]
         if found:
             lines.append(f"{m['message']}: " + "; ".join(found))
+    if res["fd_frames_of_classic_messages"]:
+        lines.append("CAN FD frames with the id of a classic message (not counted as it): "
+                     + ", ".join(f"{k} ({v})" for k, v in res["fd_frames_of_classic_messages"].items()))
     if res["unknown_ids"]:
         lines.append("unknown ids: " + ", ".join(f"{k} ({v})" for k, v in res["unknown_ids"].items()))
     return "\n".join(lines)

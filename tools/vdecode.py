@@ -453,10 +453,14 @@ class Decoder:
         self.db = db
         self.plans: dict[int, MessagePlan] = {}
         self.known: dict[int, str] = {}
+        self.fd_messages: set[int] = set()
+        """Keys of the DBC's CAN FD messages (an FD frame of any other message is not that message)."""
         self.counts = DecodeCounts()
         for m in db.messages:
             key = int(m.frame_id) | (1 << 31 if m.is_extended_frame else 0)
             self.known[key] = m.name
+            if getattr(m, "is_fd", False):
+                self.fd_messages.add(key)
             if not _match(m.name, messages):
                 continue
             selected = [s.name for s in m.signals if signals is None or _match(s.name, signals)
@@ -500,6 +504,24 @@ class Decoder:
                                       partial(_unknown_message, label), detail=label,
                                       count=int(rows.size))
                 continue
+            if k not in self.fd_messages:
+                fd = chunk.is_fd[rows]
+                if fd.any():
+                    # a classic controller never receives an FD frame: same id, another frame format
+                    where = chunk.where[rows[fd]]
+                    problems.add_many(pk.FD_CLASSIC, file, _wheres(kind, where, problems.max_shown),
+                                      partial(_fd_message, plan, chunk.length[rows[fd]]), detail=plan.name,
+                                      count=int(fd.sum()))
+                    rows = rows[~fd]
+                    if rows.size == 0:
+                        continue
+            long = chunk.length[rows] > plan.length
+            if long.any():
+                # decoded from its first bytes, as cantools does (allow_excess), but never silently
+                where = chunk.where[rows[long]]
+                problems.add_many(pk.LONG, file, _wheres(kind, where, problems.max_shown),
+                                  partial(_long_message, plan, chunk.length[rows[long]]), detail=plan.name,
+                                  count=int(long.sum()))
             short = chunk.length[rows] < plan.length
             if short.any():
                 where = chunk.where[rows[short]]
@@ -540,6 +562,16 @@ def _unknown_message(label: str, i: int) -> str:
 def _short_message(plan: MessagePlan, lengths: np.ndarray, i: int) -> str:
     return (f"{plan.name} (0x{plan.frame_id:X}) has {int(lengths[i])} data bytes, "
             f"the DBC says {plan.length}; frame not decoded")
+
+
+def _long_message(plan: MessagePlan, lengths: np.ndarray, i: int) -> str:
+    return (f"{plan.name} (0x{plan.frame_id:X}) has {int(lengths[i])} data bytes, "
+            f"the DBC says {plan.length}; decoded from its first {plan.length}")
+
+
+def _fd_message(plan: MessagePlan, lengths: np.ndarray, i: int) -> str:
+    return (f"CAN FD frame ({int(lengths[i])} bytes) with the id of {plan.name} (0x{plan.frame_id:X}), "
+            "a classic CAN message in the DBC; frame not decoded")
 
 
 def _mux_message(plan: MessagePlan, i: int) -> str:

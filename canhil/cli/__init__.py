@@ -20,6 +20,7 @@ from canhil.errors import CanhilError
 
 SUBCOMMANDS = (
     "run_cmd",
+    "campaign_cmd",
     "scenarios_cmd",
     "plant_cmd",
     "ecu_cmd",
@@ -28,6 +29,10 @@ SUBCOMMANDS = (
     "stats_cmd",
     "plot_cmd",
     "test_cmd",
+    "diag_cmd",
+    "replay_cmd",
+    "monitor_cmd",
+    "contract_cmd",
 )
 
 EXIT_OK = 0

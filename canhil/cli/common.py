@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Sequence
 from typing import Any
 
 import can
@@ -54,15 +55,20 @@ def _parse_value(text: str) -> Any:
     return text
 
 
-def bus_from_args(args: argparse.Namespace) -> can.BusABC:
-    """Open the bus the options name."""
+def bus_kwargs(options: Sequence[str]) -> dict[str, Any]:
+    """``--bus-option KEY=VALUE`` items as keyword arguments for ``can.Bus``."""
     extra = {}
-    for item in args.bus_option:
+    for item in options:
         key, eq, value = item.partition("=")
         if not eq:
             raise UserError(f"--bus-option {item!r}: expected KEY=VALUE")
         extra[key] = _parse_value(value)
-    return open_bus(args.interface, args.channel, args.bitrate, **extra)
+    return extra
+
+
+def bus_from_args(args: argparse.Namespace) -> can.BusABC:
+    """Open the bus the options name."""
+    return open_bus(args.interface, args.channel, args.bitrate, **bus_kwargs(args.bus_option))
 
 
 def parse_params(items: list[str]) -> dict[str, float]:

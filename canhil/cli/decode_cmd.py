@@ -36,7 +36,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "optionally .gz) with a DBC. Without -o, a line per frame goes to stdout; "
                     "with -o, the suffix picks CSV (long form), NPZ, Parquet or MF4.",
         epilog="exit codes: 0 done; 1 problems in the log with --strict; 2 user error "
-               "(missing/malformed DBC, unreadable log, bad option); 130 interrupted.")
+               "(missing/malformed DBC, unreadable log, no CAN frame in the log, no frame of the DBC, "
+               "bad option); 130 interrupted.")
     parser.add_argument("log", help="the log file")
     parser.add_argument("-o", "--output", help="output file: .csv, .npz, .parquet or .mf4 "
                                                "(default: text on stdout)")
@@ -46,8 +47,35 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="only signals matching these globs (Signal or Message.Signal)")
     parser.add_argument("--choices", action="store_true",
                         help="value-table names instead of numbers (text and CSV output)")
+    parser.add_argument("--uds", action="store_true",
+                        help="instead of the frames: the diagnostic messages, ISO-TP reassembled "
+                             "(0x7DF/0x7E0/0x7E8), with UDS service, response and NRC names")
     add_log_arguments(parser)
     parser.set_defaults(func=run)
+
+
+def run_uds(args: argparse.Namespace) -> int:
+    """``--uds``: the reassembled UDS messages of the log, one line each."""
+    from tools.problems import Problems, exit_code
+    from tools.readers import read_log
+    from tools.uds import UdsCollector, uds_lines
+
+    problems = Problems(max_shown=args.max_problems)
+    collector = UdsCollector()
+    t0: float | None = None
+    try:
+        for chunk in read_log(args.log, problems, fmt=args.log_format):
+            if t0 is None and chunk.n:
+                t0 = float(chunk.timestamp[0])
+            collector.add(chunk)
+    finally:
+        problems.report(sys.stderr)
+    result = collector.reassemble()
+    lines = uds_lines(result, t0 or 0.0)
+    print("\n".join(lines) if lines else "no diagnostic messages in the log")
+    for name, count in sorted(result.problems.items()):
+        print(f"ISO-TP: {name} ({count})", file=sys.stderr)
+    return exit_code(problems, args.strict)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,6 +84,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.max_problems < 0:
         raise UserError("--max-problems must be >= 0")
+    if args.uds:
+        return run_uds(args)
     problems = Problems(max_shown=args.max_problems)
     db = load_dbc(args.dbc, problems)
     sink = open_sink(args.output, args.choices)

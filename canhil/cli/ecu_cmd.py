@@ -56,8 +56,13 @@ def build_node(args: argparse.Namespace) -> EcuNode:
         if args.loop == "traction":
             raise UserError("--setpoint applies to the etc and pta loops only")
         kwargs["default_setpoint_deg"] = args.setpoint
-    return make_ecu_node(args.loop, args.controller, network=default_network(),
+    node = make_ecu_node(args.loop, args.controller, network=default_network(),
                          period_s=args.period, params=parse_params(args.param), **kwargs)
+    if not args.no_diag:
+        from ecu.diagnostics import attach_diagnostics
+
+        attach_diagnostics(node)
+    return node
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -72,6 +77,14 @@ def _run(args: argparse.Namespace) -> int:
           f"{node.steps} steps, mode {node.mode}, {node.fallbacks} fallbacks, "
           f"{node.recoveries} recoveries, lateness p99 {late:.0f} us, {overruns} overruns, "
           f"{runtime.wall_s:.2f} s", file=sys.stderr)
+    server = node.diagnostics
+    if server is not None:
+        from ecu.diagnostics import dtc_text, status_words
+
+        stored = [f"{dtc_text(st.spec.code)} ({', '.join(status_words(st.status))})"
+                  for st in server.memory.by_mask(0x2F)]
+        print(f"ecu {args.loop}: {server.requests} diagnostic requests; DTCs: "
+              f"{'; '.join(stored) if stored else 'none'}", file=sys.stderr)
     return 0
 
 
@@ -104,6 +117,9 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
                              "a missing Driver_Cmd is a fault)")
     parser.add_argument("--list-params", action="store_true",
                         help="print the loop's parameters and their defaults, and exit")
+    parser.add_argument("--no-diag", action="store_true",
+                        help="without the UDS server (default: it answers on 0x7E0/0x7DF -> 0x7E8, "
+                             "see canhil diag)")
     parser.set_defaults(func=_run)
 
 

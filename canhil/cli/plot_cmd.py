@@ -15,7 +15,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "plot", help="plot decoded signals of a log to a PNG",
         description="Plot signals of a CAN log over time (one subplot each, or --overlay), with "
                     "the DBC units. Name a signal as Signal, Message.Signal or a glob of either.",
-        epilog="exit codes: 0 done; 1 problems in the log with --strict; 2 user error; 130 interrupted.")
+        epilog="exit codes: 0 done; 1 problems in the log with --strict; 2 user error "
+               "(no CAN frame in the log among them); 130 interrupted.")
     parser.add_argument("log", help="the log file")
     parser.add_argument("signals", nargs="+", metavar="SIGNAL", help="Signal, Message.Signal or a glob")
     parser.add_argument("-o", "--output", help="PNG file (default: the log's name with .png)")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from canhil.scenario import load_scenarios
+from canhil.runner.scenario import load_scenarios
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

@@ -18,7 +18,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "(> --timeout x cycle), late frames, DLC mismatches, CRC errors, repeated "
                     "counters and lost frames (canhil E2E profile); unknown ids; bus load per "
                     "window from each frame's exact stuffed length.",
-        epilog="exit codes: 0 done; 1 problems in the log with --strict; 2 user error; 130 interrupted.")
+        epilog="exit codes: 0 done; 1 problems in the log with --strict; 2 user error "
+               "(no CAN frame in the log among them); 130 interrupted.")
     parser.add_argument("log", help="the log file")
     parser.add_argument("--bitrate", type=int, default=500_000, help="bus bit rate in bit/s (default 500000)")
     parser.add_argument("--window", type=float, default=1.0, metavar="SECONDS",
@@ -59,12 +60,18 @@ def run(args: argparse.Namespace) -> int:
         if not names:
             raise UserError("no message of the DBC matches --messages")
     stats = LogStats(db, args.bitrate, args.window, args.violation, args.timeout, names)
+    from tools.uds import UdsCollector, format_counts, uds_counts
+
+    uds = UdsCollector()
     try:
         with progress_bar(args.log, False if args.no_progress else None) as update:
             for chunk in read_log(args.log, problems, progress=update, fmt=args.log_format):
                 stats.add(chunk)
+                uds.add(chunk)
     finally:
         res = stats.result()
+        if uds.frames:
+            res["diagnostics"] = uds_counts(uds.reassemble())
         _problems_from_stats(res, problems, str(args.log))
         problems.report(sys.stderr)
     if args.json:
@@ -73,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
     else:
         print(format_report(res))
+        if "diagnostics" in res:
+            print("\n".join(format_counts(res["diagnostics"])))
     return exit_code(problems, args.strict)
 
 
@@ -85,6 +94,9 @@ def _problems_from_stats(res: dict, problems: object, name: str) -> None:
     for ident, count in res["unknown_ids"].items():
         problems.add(pk.UNKNOWN_ID, name, "", f"id {ident} is not in the DBC ({count} frames)",
                      detail=ident, count=count)
+    for message, count in res["fd_frames_of_classic_messages"].items():
+        problems.add(pk.FD_CLASSIC, name, "", f"{count} CAN FD frames with the id of {message}, a classic "
+                     "CAN message in the DBC; not counted as it", detail=message, count=count)
     if res["error_frames"]:
         problems.add(pk.ERROR_FRAME, name, "", f"{res['error_frames']} error frames",
                      count=res["error_frames"])

@@ -73,34 +73,66 @@ exp(
 (D / "empty.log").write_bytes(b"")
 exp(
     "empty.log",
-    doc="a 0-byte log: a problem, nothing decoded",
+    doc="a 0-byte log: no CAN frame in it, a user error (exit 2)",
     args="decode {file}",
-    exit=0,
-    strict_exit=1,
-    stderr="empty.log: the log is empty (0 bytes)",
-    decoded=0,
+    exit=2,
+    strict_exit=2,
+    stderr="empty.log: the log is empty (0 bytes): no CAN frame to read",
 )
 (D / "no_frames.log").write_text("\n   \n\n")
 exp(
     "no_frames.log",
-    doc="only blank lines: a problem, nothing decoded",
+    doc="only blank lines: no CAN frame in it, exit 2",
     args="decode {file}",
-    exit=0,
-    strict_exit=1,
-    stderr="no_frames.log: the log contains no CAN frames",
-    decoded=0,
+    exit=2,
+    strict_exit=2,
+    stderr="no_frames.log: the log contains no CAN frames (read as .log)",
 )
 
 rng = np.random.default_rng(5)
 (D / "garbage.log").write_bytes(bytes(rng.integers(0, 256, 4000, dtype=np.uint8)))
 exp(
     "garbage.log",
-    doc="random bytes named .log: every line a problem, the rest counted",
+    doc="random bytes named .log: every line a problem, no frame at all: exit 2 naming the file",
     args="decode {file}",
-    exit=0,
-    strict_exit=1,
-    stderr=["garbage.log:line 1: not text", "more problem", "problems in all"],
-    decoded=0,
+    exit=2,
+    strict_exit=2,
+    stderr=["garbage.log:line 1: not text", "more problem", "problems in all",
+            "error: garbage.log: no CAN frame could be read from the log (read as .log)"],
+)
+# the same random bytes named .asc (python-can's reader): exit 2 as well, for every log tool
+(D / "garbage.asc").write_bytes((D / "garbage.log").read_bytes())
+exp(
+    "garbage.asc",
+    doc="random bytes named .asc: no frame at all, exit 2 naming the file (as .blf)",
+    args="decode {file}",
+    exit=2,
+    strict_exit=2,
+    stderr="error: garbage.asc: no CAN frame could be read from the log (read as .asc)",
+)
+exp(
+    "stats_garbage_asc",
+    doc="stats of random bytes named .asc: exit 2",
+    args="stats garbage.asc",
+    exit=2,
+    strict_exit=2,
+    stderr="error: garbage.asc: no CAN frame could be read from the log",
+)
+exp(
+    "plot_garbage_asc",
+    doc="plot of random bytes named .asc: exit 2",
+    args="plot garbage.asc ThrottlePosition -o {tmp}/p.png",
+    exit=2,
+    strict_exit=2,
+    stderr="error: garbage.asc: no CAN frame could be read from the log",
+)
+exp(
+    "stats_empty",
+    doc="stats of a 0-byte log: exit 2",
+    args="stats empty.log",
+    exit=2,
+    strict_exit=2,
+    stderr="error: empty.log: the log is empty (0 bytes)",
 )
 (D / "garbage.blf").write_bytes(bytes(rng.integers(0, 256, 300, dtype=np.uint8)))
 exp(
@@ -145,13 +177,19 @@ big = synthetic_messages(3000, seed=2)
 tmp = write_log(TMP / "full.blf", big)
 raw = tmp.read_bytes()
 (D / "truncated.blf").write_bytes(raw[: len(raw) - 3000])
+import can  # noqa: E402
+
+recovered_blf = sum(1 for _ in can.BLFReader(str(D / "truncated.blf")))
+assert 0 < recovered_blf < len(big)
 exp(
     "truncated.blf",
-    doc="a BLF cut inside its last log container: what is there is decoded",
+    doc="a BLF cut inside its last log container: every frame before the cut is decoded "
+        "(as many as python-can's BLFReader recovers)",
     args="decode {file}",
     exit=0,
     strict_exit=1,
     stderr="file ends inside a log container",
+    decoded=recovered_blf,
 )
 # garbage between BLF objects: insert 37 junk bytes after the first container
 first_obj = raw.index(b"LOBJ", 144)
@@ -170,13 +208,19 @@ exp(
 # truncated gzip
 gz = gzip.compress("".join(good_lines).encode(), mtime=0)
 (D / "truncated.log.gz").write_bytes(gz[: len(gz) - 40])
+import zlib  # noqa: E402
+
+inflated = zlib.decompressobj(31).decompress((D / "truncated.log.gz").read_bytes())
+complete_lines = inflated.count(b"\n")
+assert 0 < complete_lines < len(good_lines)
 exp(
     "truncated.log.gz",
-    doc="a gzip stream cut short: the lines before the cut are decoded",
+    doc="a gzip stream cut short: every complete line before the cut is decoded",
     args="decode {file}",
     exit=0,
     strict_exit=1,
-    stderr="gzip stream ends early or is damaged",
+    stderr=["gzip stream ends early or is damaged", "line 11: expected '(TIME) CHANNEL ID#DATA'"],
+    decoded=complete_lines,
 )
 
 # bad text lines
@@ -272,6 +316,24 @@ exp(
         "unknown_ids.log:line 4: id 0x1ABCDEF0 is not in the DBC",
     ],
     decoded=3,
+)
+(D / "unknown_only.log").write_text("".join(u for u in unk if "7FF#" in u or "1ABCDEF0#" in u)
+                                     + "(1767225600.000300) can0 00000100#0011223344556677 R\n")
+exp(
+    "unknown_only.log",
+    doc="frames, but none is a message of the DBC (0x100 extended is not ETC_Sensor's 0x100): exit 2",
+    args="decode {file}",
+    exit=2,
+    strict_exit=2,
+    stderr="error: unknown_only.log: none of the 3 frames is a message of the DBC",
+)
+exp(
+    "stats_unknown_only",
+    doc="stats of a log of unknown ids still reports the bus: problems, not an error",
+    args="stats unknown_only.log",
+    exit=0,
+    strict_exit=1,
+    stderr="id 0x00000100 is not in the DBC (1 frames)",
 )
 er = [L[0], "(1767225600.000150) can0 20000080#0000000000000000\n", L[1], "(1767225600.000250) can0 100#R R\n", L[2]]
 (D / "error_remote.log").write_text("".join(er))

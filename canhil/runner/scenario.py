@@ -8,17 +8,20 @@ controllers: the first is the one under test, the others are baselines
 reported beside it. Once every controller has run, the scenario's optional
 ``compare(main, baselines, config)`` adds the verdicts that need both
 ("better than the baseline"): :meth:`Scenario.run_group` runs the lot.
-Scenarios register themselves in :data:`REGISTRY` (``hil_tests`` defines them).
+Scenarios register themselves in :data:`REGISTRY`; packages announce the modules that define them
+through the ``canhil.scenarios`` entry point group (canhil's own are in ``hil_tests``).
 """
 
 from __future__ import annotations
 
+import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from canhil.campaign.box import ToleranceBox
 from canhil.codec import Network
 from canhil.errors import UserError
 from canhil.faults import FaultPlan, parse_faults
@@ -54,6 +57,21 @@ class Verdict:
         return f"{self.name} = {self.measured:.4g}{unit} ({self.comparison} {self.limit:.4g})"
 
 
+@dataclass(frozen=True)
+class NotJudged:
+    """A verdict the run could not judge, and why (e.g. it needs frames a device under test does not
+    send): reported beside the verdicts, never counted as passed or failed."""
+
+    name: str
+    reason: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "reason": self.reason}
+
+    def __str__(self) -> str:
+        return f"{self.name}: not judged ({self.reason})"
+
+
 @dataclass
 class RunConfig:
     """Everything a run may vary."""
@@ -65,6 +83,12 @@ class RunConfig:
     faults: FaultPlan = field(default_factory=FaultPlan)
     network: Network | None = None
     realtime: bool = False
+    vehicle: dict[str, float] | None = None
+    """The vehicle instance (dimension -> factor of the scenario's :attr:`Scenario.box`); ``None``: the
+    scenario's default vehicle, ``{}``: the nominal one."""
+    dut: str | None = None
+    """``"ecu"`` / ``"plant"``: that side is a device under test on the bus, not the bench's own node
+    (:mod:`canhil.dut`); judges leave out what needs frames it may not send."""
 
     def net(self) -> Network:
         if self.network is None:
@@ -86,6 +110,8 @@ class RunResult:
     sim_s: float
     wall_s: float
     plots: list[Path] = field(default_factory=list)
+    not_judged: list[NotJudged] = field(default_factory=list)
+    """Verdicts that could not be judged (with the reason); they do not count as passed."""
 
     @property
     def passed(self) -> bool:
@@ -98,6 +124,7 @@ class RunResult:
             "log": str(self.log_path), "sim_s": self.sim_s, "wall_s": self.wall_s,
             "speed_factor": self.sim_s / self.wall_s if self.wall_s > 0 else None,
             "plots": [str(p) for p in self.plots],
+            "not_judged": [n.as_dict() for n in self.not_judged],
         }
 
 
@@ -128,6 +155,16 @@ class Scenario:
     """Whether the scenario can run in real time (needs no bus-level fault such as error frames)."""
     compare: Comparer | None = None
     """Verdicts comparing the controller under test with its baselines (run after all of them)."""
+    box: ToleranceBox | None = None
+    """The tolerance box the scenario is judged over (vehicle instances of a campaign come from it)."""
+    vehicle: Mapping[str, float] = field(default_factory=dict)
+    """The default vehicle instance (a stated off-nominal vehicle; empty: nominal)."""
+
+    def config_for(self, config: RunConfig) -> RunConfig:
+        """``config`` with the scenario's default vehicle where it names none."""
+        if config.vehicle is None:
+            return replace(config, vehicle=dict(self.vehicle))
+        return config
 
     def baseline_dir(self, out_dir: Path, controller: str) -> Path:
         """Where a baseline's run goes: ``out_dir/baseline-<controller>``."""
@@ -138,6 +175,7 @@ class Scenario:
         """Run every controller (default: :attr:`controllers`), the first in ``out_dir``,
         the baselines beside it, then add the comparison verdicts (:meth:`finish`)."""
         names = tuple(controllers) if controllers else self.controllers
+        config = self.config_for(config)
         results = []
         for k, controller in enumerate(names):
             sub = out_dir if k == 0 else self.baseline_dir(out_dir, controller)
@@ -153,6 +191,7 @@ class Scenario:
     def run(self, config: RunConfig, out_dir: Path, *, log_name: str = "log.blf") -> RunResult:
         """Run once in virtual time, write the log under ``out_dir`` and judge it."""
         out_dir.mkdir(parents=True, exist_ok=True)
+        config = self.config_for(config)
         network = config.net()
         plan = parse_faults(self.faults, network).extend(config.faults) if self.faults else config.faults
         log_path = out_dir / log_name
@@ -168,20 +207,38 @@ class Scenario:
 
 
 REGISTRY: dict[str, Scenario] = {}
+_ORIGIN: dict[str, str] = {}
+"""The module each scenario was registered from (its place in :func:`load_scenarios`' order)."""
+
+ENTRY_POINT_GROUP = "canhil.scenarios"
+"""Packages ship scenarios as entry points of this group: each names a module that registers its
+scenarios when imported and may list, in ``MODULES``, the modules whose scenarios come in that order
+(canhil's own: ``hil_tests.scenarios``, declared in ``pyproject.toml``)."""
 
 
 def register(scenario: Scenario) -> Scenario:
     if scenario.name in REGISTRY:
         raise ValueError(f"scenario {scenario.name} registered twice")
     REGISTRY[scenario.name] = scenario
+    _ORIGIN[scenario.name] = sys._getframe(1).f_globals.get("__name__", "")
     return scenario
 
 
 def load_scenarios() -> dict[str, Scenario]:
-    """Import ``hil_tests`` (which registers its scenarios) and return the registry."""
-    import hil_tests.scenarios  # noqa: F401
+    """Every registered scenario: the modules named by the ``canhil.scenarios`` entry points are
+    imported (they register theirs), then the registry comes back in a fixed order (each provider's
+    ``MODULES`` in turn, registration order within a module, then anything registered elsewhere), the
+    same whichever module happened to be imported first."""
+    import importlib
+    from importlib.metadata import entry_points
 
-    return REGISTRY
+    order: list[str] = []
+    for ep in sorted(entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name):
+        provider = importlib.import_module(ep.value)
+        order += [m.__name__ for m in getattr(provider, "MODULES", ())]
+    rank = {m: k for k, m in enumerate(order)}
+    names = sorted(REGISTRY, key=lambda n: rank.get(_ORIGIN.get(n, ""), len(rank)))  # stable: registration order
+    return {n: REGISTRY[n] for n in names}
 
 
 def select(names: Sequence[str]) -> list[Scenario]:

@@ -24,6 +24,7 @@ minimal socket send buffer) as counted, retried back-pressure.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -248,9 +249,16 @@ def test_full_transmit_queue_on_vcan0_is_backpressure_not_a_crash(vcan0: str, tm
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 0)  # the kernel's minimum
         node = Burst()
         runtime = RealtimeRuntime([node], bus)
+        # The kernel loops a vcan frame back to the other sockets through the backlog of the CPU that
+        # sent it (can_send -> netif_rx); a sender that migrates between the VM's two CPUs can have two of
+        # its frames delivered in the other order (seen once in CI: 1 swap in 2,020). The runtime's order is
+        # what this test checks, so its process stays on one CPU while it sends.
+        affinity = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {min(affinity)})
         try:
             runtime.run(4.0, handle_signals=False)
         finally:
+            os.sched_setaffinity(0, affinity)
             runtime.close()
         out, _ = other.communicate(timeout=300)
         assert other.returncode == 0, "the other sender crashed"

@@ -8,7 +8,9 @@ to the plant, a field of the ECU's nominal model or gains (``ecu.nominal``,
 ``*Gains``) to the ECU, a name both know (``gear_ratio`` of the traction
 plant and of the ECU's nominal vehicle) to both: the ECU is calibrated for
 the vehicle it drives. ``plant.NAME`` / ``ecu.NAME`` address one side only
-(a model error on purpose); ``ecu_period_s`` sets the ECU's control period.
+(a model error on purpose); ``ecu_period_s`` sets the ECU's control period and
+``ecu_phase_s`` when in each period it runs (a real ECU does not choose its phase
+against the plant's sensor frames).
 A name nobody knows is a :class:`~canhil.errors.UserError` that lists the
 valid ones.
 
@@ -35,6 +37,9 @@ from canhil.runner.scenario import RunConfig, RunResult, Verdict
 from hil_tests.logdata import LogData
 
 ECU_PERIOD_PARAM = "ecu_period_s"
+ECU_PHASE_PARAM = "ecu_phase_s"
+ECU_DEFAULT_PERIOD_S = {"etc": 1e-3, "pta": 0.01, "traction": 0.01}
+"""Each loop's ECU control period when ``ecu_period_s`` does not set it (as :func:`ecu.node.make_ecu_node`)."""
 TIMEOUT_CYCLES = 3
 """A command or sensor message is invalid 3 cycle times after its last good frame."""
 REALTIME_VIOLATION_PCT = 5.0
@@ -75,6 +80,14 @@ class LoopParams:
     ecu: dict[str, float]
     ecu_period_s: float | None
     scenario: dict[str, float]
+    ecu_phase_s: float | None = None
+
+    def ecu_kwargs(self) -> dict[str, Any]:
+        """The ECU node's timing keywords the user set (``period_s`` always, ``phase_s`` if given)."""
+        kw: dict[str, Any] = {"period_s": self.ecu_period_s}
+        if self.ecu_phase_s is not None:
+            kw["phase_s"] = self.ecu_phase_s
+        return kw
 
 
 def route_params(loop: str, params: Mapping[str, float], *, scenario_names: Iterable[str] = (),
@@ -93,6 +106,7 @@ def route_params(loop: str, params: Mapping[str, float], *, scenario_names: Iter
     plant: dict[str, float] = dict(plant_defaults or {})
     ecu: dict[str, float] = dict(ecu_defaults or {})
     period: float | None = None
+    phase: float | None = None
     scenario: dict[str, float] = {}
     unknown = []
     for name, value in params.items():
@@ -103,6 +117,8 @@ def route_params(loop: str, params: Mapping[str, float], *, scenario_names: Iter
             ecu[bare] = value
         elif name == ECU_PERIOD_PARAM:
             period = value
+        elif name == ECU_PHASE_PARAM:
+            phase = value
         elif name in own:
             scenario[name] = value
         elif name in plant_names or name in ecu_names:
@@ -113,12 +129,15 @@ def route_params(loop: str, params: Mapping[str, float], *, scenario_names: Iter
         else:
             unknown.append(name)
     if unknown:
-        valid = sorted(plant_names | ecu_names | own | {ECU_PERIOD_PARAM})
+        valid = sorted(plant_names | ecu_names | own | {ECU_PERIOD_PARAM, ECU_PHASE_PARAM})
         raise UserError(f"{loop} scenario: unknown --param {', '.join(sorted(unknown))}; valid names: "
                         f"{', '.join(valid)} (prefix plant. or ecu. to set one side only)")
     if vehicle:
         plant, scenario = _apply_vehicle(loop, vehicle, plant, scenario, own)
-    return LoopParams(plant, ecu, period, scenario)
+    if phase is not None and not (0.0 <= phase < (period or ECU_DEFAULT_PERIOD_S[loop])):
+        raise UserError(f"{loop} scenario: --param {ECU_PHASE_PARAM}={phase:g} must be at least 0 and shorter "
+                        f"than the ECU's period ({period or ECU_DEFAULT_PERIOD_S[loop]:g} s)")
+    return LoopParams(plant, ecu, period, scenario, phase)
 
 
 def _apply_vehicle(loop: str, vehicle: Mapping[str, float], plant: dict[str, float],
@@ -293,24 +312,35 @@ def dut_optional(config: RunConfig) -> set[str]:
     return {m for lp in LOOPS.values() for m in (lp.ecu_tester if config.dut == "ecu" else lp.plant_tester)}
 
 
+def pairing_gap(truth_t: np.ndarray) -> float:
+    """How far in time an estimate frame may be from the truth frame it is judged against: half the
+    truth frames' median period and 1 ms of jitter (an ECU may send its estimates at any phase of the
+    plant's truth frames; before, a fixed 4 ms left an ECU running 4-6 ms after the truth unjudged)."""
+    period = float(np.median(np.diff(truth_t))) if truth_t.size > 1 else 0.0
+    return 0.5 * period + 1e-3
+
+
 def estimator_error(log: LogData, estimate: tuple[str, str], truth: tuple[str, str],
                     after: float = 0.05, scale: float | None = None,
-                    max_gap: float = 0.004) -> tuple[float, float]:
+                    max_gap: float | None = None) -> tuple[float, float]:
     """RMS of ``estimate - truth`` and that RMS over ``scale``.
 
     Each estimate frame is paired with the truth frame nearest in time (both
-    come every 10 ms; arbitration puts them a fraction of a millisecond
-    apart), pairs further apart than ``max_gap`` are left out. ``scale``
-    defaults to the RMS of the truth itself (a relative error).
+    come every 10 ms, at whatever phase the ECU sends its estimates); pairs
+    further apart than ``max_gap`` (default :func:`pairing_gap`: half the truth
+    period and a millisecond, so every estimate has a partner whatever the ECU's
+    phase, and only a truth frame lost from the log leaves one out) are left
+    out. ``scale`` defaults to the RMS of the truth itself (a relative error).
     """
     est, tru = log[estimate[0]], log[truth[0]]
-    if est.t.size == 0 or tru.t.size == 0:
+    if est.t.size == 0 or tru.t.size < 2:
         return math.nan, math.nan
+    gap = pairing_gap(tru.t) if max_gap is None else max_gap
     sel = est.t >= after
     t = est.t[sel]
     j = np.clip(np.searchsorted(tru.t, t), 1, tru.t.size - 1)
     j = np.where(np.abs(tru.t[j - 1] - t) <= np.abs(tru.t[j] - t), j - 1, j)
-    ok = np.abs(tru.t[j] - t) <= max_gap
+    ok = np.abs(tru.t[j] - t) <= gap
     truth_at = tru[truth[1]][j][ok]
     err = est[estimate[1]][sel][ok] - truth_at
     if err.size == 0:

@@ -96,7 +96,7 @@ def etc_nodes(config: RunConfig, setpoint: Profile | None, *, default_controller
     net = config.net()
     plant = EtcPlantNode(net, params, seed=config.seed)
     ecu = make_ecu_node("etc", controller_of(config, default_controller), network=net,
-                        period_s=p.ecu_period_s, params=p.ecu)
+                        params=p.ecu, **p.ecu_kwargs())
     profile = setpoint_for(p.scenario) if setpoint_for is not None else setpoint
     return [plant, ecu, Tester(net, setpoint=profile)]
 

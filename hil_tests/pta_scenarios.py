@@ -78,7 +78,7 @@ def pta_nodes(config: RunConfig, setpoint: Profile, *, default_controller: str =
     net = config.net()
     plant = PtaPlantNode(net, with_overrides(PtaParams(), p.plant), seed=config.seed)
     ecu = make_ecu_node("pta", controller_of(config, default_controller), network=net,
-                        period_s=p.ecu_period_s, params=p.ecu)
+                        params=p.ecu, **p.ecu_kwargs())
     return [plant, ecu, Tester(net, setpoint=setpoint)]
 
 

@@ -48,7 +48,7 @@ import numpy as np
 from canhil.errors import UserError
 from canhil.node import Node
 from canhil.runner.scenario import RunConfig, RunResult, Scenario, Verdict, register
-from hil_tests.common import bus_verdicts, controller_of, log_of, no_worse_than, route_params
+from hil_tests.common import bus_verdicts, controller_of, log_of, no_worse_than, pairing_gap, route_params
 from hil_tests.logdata import LogData
 from hil_tests.plots import traction_plot
 from hil_tests.tester import Tester
@@ -226,7 +226,7 @@ def traction_nodes(config: RunConfig, design: TractionDesign) -> list[Node]:
     net = config.net()
     plant = TractionPlantNode(net, with_overrides(TractionParams(), p.plant), seed=config.seed, schedule=schedule)
     ecu = make_ecu_node("traction", controller_of(config, CONTROLLERS[0]), network=net,
-                        period_s=p.ecu_period_s, params=p.ecu)
+                        params=p.ecu, **p.ecu_kwargs())
     pedal = design.pedal_pct
     return [plant, ecu, Tester(net, pedal=lambda t: pedal)]
 
@@ -447,7 +447,7 @@ def force_estimate_error(log: LogData, after: float = LAUNCH_S,
     j = np.clip(np.searchsorted(truth.t, est.t), 1, truth.t.size - 1)
     j = np.where(np.abs(truth.t[j - 1] - est.t) <= np.abs(truth.t[j] - est.t), j - 1, j)
     index = np.flatnonzero(np.diff(truth["Surface"]) != 0) + 1
-    keep = (est.t >= after) & (np.abs(truth.t[j] - est.t) <= 0.004)
+    keep = (est.t >= after) & (np.abs(truth.t[j] - est.t) <= pairing_gap(truth.t))
     latest = np.maximum(est.t, truth.t[j])
     for k in index:
         c = truth.t[k]

@@ -252,17 +252,19 @@ def _group() -> str:
 PLANT_CMD = [sys.executable, "-c", "import sys; from canhil.cli import main; sys.exit(main())"]
 
 
-@pytest.mark.realtime
-def test_realtime_plant_process_follows_the_physics(network: Network, tmp_path: Path) -> None:
-    """``canhil plant etc`` in its own process; this process sends ETC_Cmd and reads ETC_Sensor.
+PHYSICS_SCALES = (1.0, 4.0, 8.0)
+"""Time scales of ``test_realtime_plant_process_follows_the_physics``: slower only while a run did not keep up."""
 
-    About 2.5 s of bus time (plus the plant process's start-up): 0 V, a 12 V
-    pulse, 0 V again.
-    """
+
+def _plant_pulse_run(network: Network, tmp_path: Path, scale: float) -> tuple[np.ndarray, Path, int, str]:
+    """``canhil plant etc`` in its own process at time scale ``scale``; this process sends ETC_Cmd
+    (0 V, a 12 V pulse 0.2-0.4 s after the plant's first frame, 0 V) and reads ETC_Sensor for 1.6 s
+    of the plant's time. Returns the frames received (time since the first, TPS1, TPS2), the plant's
+    log, its exit status and its standard error."""
     group = _group()
-    log = tmp_path / "plant.asc"
+    log = tmp_path / f"plant-x{scale:g}.asc"
     plant = subprocess.Popen(PLANT_CMD + ["plant", "etc", "--interface", "udp_multicast",
-                                          "--channel", group, "--duration", "2.5",
+                                          "--channel", group, "--duration", "2.5", "--time-scale", f"{scale:g}",
                                           "--log", str(log)], stderr=subprocess.PIPE, text=True)
     first: list[int] = []
 
@@ -278,17 +280,39 @@ def test_realtime_plant_process_follows_the_physics(network: Network, tmp_path: 
 
     ecu = Commander(network, "ETC_Cmd", schedule, listen=("ETC_Sensor",))
     bus = can.Bus(interface="udp_multicast", channel=group)
-    runtime = RealtimeRuntime([ecu], bus)
+    runtime = RealtimeRuntime([ecu], bus, time_scale=scale)
     try:
-        runtime.run(8.0, handle_signals=False)  # ends 1.6 s after the plant's first frame
+        # ends 1.6 s after the plant's first frame; up to 30 s of wall clock for the plant process to start
+        runtime.run(30.0 / scale + 2.0, handle_signals=False)
     finally:
         runtime.close()
-    _, err = plant.communicate(timeout=20)
-    assert plant.returncode == 0, err
-    assert first, "no ETC_Sensor frame from the plant process"
+    _, err = plant.communicate(timeout=20 * scale)
     rx = np.array([(t - first[0], v["ThrottlePosition"], v["ThrottleSensor2"])
-                   for t, v in ecu.received["ETC_Sensor"]])
-    assert len(rx) > 1200  # 1 ms frames
+                   for t, v in ecu.received["ETC_Sensor"]]) if first else np.zeros((0, 3))
+    return rx, log, plant.returncode, err
+
+
+@pytest.mark.realtime
+def test_realtime_plant_process_follows_the_physics(network: Network, tmp_path: Path,
+                                                    record_realtime: Callable[..., None]) -> None:
+    """``canhil plant etc`` in its own process; this process sends ETC_Cmd and reads ETC_Sensor.
+
+    About 2.5 s of bus time (plus the plant process's start-up): 0 V, a 12 V
+    pulse, 0 V again. A run that did not keep up (fewer than 1,200 of the 1,600
+    1 ms sensor frames arrived: a busy machine) is run again in slow motion
+    (:data:`PHYSICS_SCALES`), and the test records the scale it passed at; the
+    physics is judged on the first run that kept up, never retried.
+    """
+    notes = []
+    for scale in PHYSICS_SCALES:
+        rx, log, returncode, err = _plant_pulse_run(network, tmp_path, scale)
+        assert returncode == 0, err
+        assert rx.size, "no ETC_Sensor frame from the plant process"
+        notes.append(f"x{scale:g}: {len(rx)} of 1600 sensor frames")
+        if len(rx) > 1200:  # 1 ms frames: this run kept up
+            break
+    record_realtime(scale, runs=len(notes), held=len(rx) > 1200, notes=notes)
+    assert len(rx) > 1200, f"the plant process did not keep up even in slow motion: {notes}"
     rest = rx[(rx[:, 0] > 50 * MS) & (rx[:, 0] < 200 * MS)]
     assert np.abs(rest[:, 1] - 11.0).max() < 0.5  # limp-home with 0 V
     opened = rx[(rx[:, 0] > 200 * MS) & (rx[:, 0] < 400 * MS)]

@@ -26,7 +26,7 @@ from canhil.buslog import REALTIME_FLUSH_S, BusLog
 from canhil.loadtest import LOAD_ID, PAYLOAD, count
 from canhil.realtime import RealtimeRuntime
 from canhil.runner.report import failures, verdict_table
-from canhil.runner.rtrun import MAX_TIME_SCALE, ProcessFault, run_realtime_auto
+from canhil.runner.rtrun import MAX_TIME_SCALE, PROCESS_FAULT_LATE_S, ProcessFault, run_realtime_auto
 from canhil.runner.scenario import RunConfig, load_scenarios
 from hil_tests import process_faults as pf
 
@@ -52,13 +52,13 @@ def _run_process_fault(loop: pf.Loop, role: str, tmp_path: Path, record_realtime
     record_realtime(scale, int(result.metrics["time_scale_runs"]), held, notes)
     kills = timing["process_faults"]
     assert [k["role"] for k in kills] == [role]
-    # the kill came when asked (scenario time; the parent may wake a little late on a busy machine)
-    assert kills[0]["killed_at_s"] == pytest.approx(loop.kill_at_s, abs=0.02)
-    # the restarted process joined the schedule where the old one left it, at the restart time
-    assert timing[role]["joined_at_s"] == pytest.approx(loop.restart_at_s, abs=0.02)
-    if not held:
+    if not held:  # a late kill or join counts as not keeping up too: retried slower, up to the last scale
         assert scale == MAX_TIME_SCALE
         pytest.skip(f"schedule not held even at x{scale:g}: {notes[-1]}")
+    # the kill came when asked (scenario time; the parent may wake a little late on a busy machine)
+    assert kills[0]["killed_at_s"] == pytest.approx(loop.kill_at_s, abs=PROCESS_FAULT_LATE_S)
+    # the restarted process joined the schedule where the old one left it, at the restart time
+    assert timing[role]["joined_at_s"] == pytest.approx(loop.restart_at_s, abs=PROCESS_FAULT_LATE_S)
     assert result.passed, "\n".join([*notes, verdict_table([[result]]), failures([[result]])])
 
 

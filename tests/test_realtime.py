@@ -246,6 +246,22 @@ def test_kept_up_judges_skips_and_lateness() -> None:
     assert not ok and "ECU:etc_loop" in what
 
 
+def test_kept_up_judges_when_a_process_fault_came() -> None:
+    """A SIGKILL sent late (the parent woke late on a busy machine: 23 ms seen at x1), or a restarted
+    process that joined late, did not keep the scenario's schedule: the run is retried slower."""
+    from canhil.runner.rtrun import PROCESS_FAULT_LATE_S, kept_up
+
+    def timing(killed_at: float, joined_at: float) -> dict[str, object]:
+        return {"ECU": {"lateness": [], "joined_at_s": joined_at},
+                "process_faults": [{"role": "ECU", "kill_at_s": 1.0, "killed_at_s": killed_at, "restart_at_s": 1.6}]}
+
+    assert kept_up(timing(1.0 + 0.5 * PROCESS_FAULT_LATE_S, 1.6), {})[0]
+    ok, what = kept_up(timing(1.0234, 1.6), {})
+    assert not ok and "SIGKILL of the ECU: +23.4 ms" in what
+    ok, what = kept_up(timing(1.0, 1.6 + 2 * PROCESS_FAULT_LATE_S), {})
+    assert not ok and "restarted ECU joining" in what
+
+
 def test_schedule_keeps_the_agreed_time_zero_when_the_process_starts_late(network: Network,
                                                                        record_realtime: Callable[..., None]) -> None:
     """Processes handed the same ``start_at`` stay on one time grid even when one gets going late.

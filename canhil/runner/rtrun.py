@@ -122,6 +122,10 @@ KEEP_UP_LATENESS = 0.25
 """... and no task's p99 lateness exceeded this share of its period (the budget the timer probe
 is held to, :func:`canhil.realtime.auto_time_scale`). At 0.5 a run on a machine busy with another
 CPU-bound process "kept up" at x1 and failed ``etc_tracking``'s plate-speed estimate (0.2747 > 0.25)."""
+PROCESS_FAULT_LATE_S = 0.02
+"""A run kept up only when each process fault's kill, and its replacement's joining of the schedule,
+came within this much scenario time of when the fault asked (the parent that sends SIGKILL, or the
+fresh process, may wake late on a busy machine: seen 23 ms late at x1 under a load of 10 on 2 CPUs)."""
 MAX_TIME_SCALE = 32
 DUT_WAIT_S = 10.0
 """How long ``--dut`` waits for the DUT's frames by default (``--dut-wait S``)."""
@@ -203,6 +207,16 @@ def _behind(timing: dict[str, Any], periods_ns: dict[str, int]) -> tuple[float, 
                 worst = score
                 what = (f"{role} {task['task']}: {task['overruns']} of {total} activations skipped, "
                         f"p99 lateness {task['p99_us']:.0f} us")
+    for fault in timing.get("process_faults", []):
+        late = [("SIGKILL of the " + fault["role"], fault["killed_at_s"] - fault["kill_at_s"])]
+        joined = timing.get(fault["role"], {}).get("joined_at_s")
+        if fault.get("restart_at_s") is not None and joined is not None:
+            late.append((f"the restarted {fault['role']} joining", joined - fault["restart_at_s"]))
+        for name, lateness in late:
+            score = abs(lateness) / PROCESS_FAULT_LATE_S
+            if score >= worst:
+                worst = score
+                what = f"{name}: {1e3 * lateness:+.1f} ms from when the fault asked"
     return worst, what
 
 

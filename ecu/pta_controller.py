@@ -205,7 +205,11 @@ class PtaSmcGains:
     the filter's estimate: a correction is made only when that mean is off the target by more
     than two switch costs and ``rest_z`` of its own standard error (a noise sample never
     triggers a pulse)."""
-    rest_wait: int = 3
+    rest_wait: int = 6
+    """Periods with the valve closed before a rest may begin: a 10 ms correcting pulse leaves the
+    plate coasting at 5-10 deg/s for about that long, and a rest begun earlier took the coast for
+    an error (3: 74 of the 100 campaign instances of seeds 0 and 1 with ``guard_deg``, 6: 75,
+    10: 74)."""
     rest_rate: float = 5.0
     """deg/s."""
     rest_window: int = 16
@@ -228,6 +232,14 @@ class PtaSmcGains:
     learn_pulse: bool = True
     """Measure each valve's pulse gain from the rest-to-rest jump of single correcting pulses and
     plan the rest law's corrections with it (``_measure_pulse``)."""
+    guard_deg: float = 1.5
+    """After a correction of the rest law, until the plate is at rest again (the rest law's next
+    sample) or the setpoint changes: HOLD while the filter's predicted rest error |s|/k is below
+    this, deg, instead of planning. The rest law judges its correction at rest, on the mean of the
+    measured angles; the stroke plans, on the filter's estimate of a barely moving plate, took the
+    plate that a pulse pair had left 1° off for a stroke end and chased it with pulse after pulse
+    (1.0 deg: 71 of the 100 campaign instances of seeds 0 and 1, 1.25: 72, 1.5: 74, 2: 73, 3: 42,
+    off: 71). 0: off."""
     pulse_gain_bounds: tuple[float, float] = (0.6, 1.6)
     """Bounds of a measured pulse gain (ω² ±32 %, a_h ±32 %: 0.57–1.75 at the box's corners)."""
     """Fraction by which the correcting pulse's jump may differ from the nominal model's (ω² and
@@ -382,6 +394,8 @@ class PtaSlidingModeController(_FilteredValveLoop):
         self._gain_counts = [0, 0]
         self._rest_samples: list[float] = []
         self._rest_all: list[float] = []
+        self._guard = False
+        self._guard_target = math.nan
         self._hold_periods = 0
         self.leak_estimate = self.nominal.hold_leak_per_s
         self._leak_info = 0.0
@@ -630,13 +644,19 @@ class PtaSlidingModeController(_FilteredValveLoop):
         e = angle - target
         s = rate + self.k * e
         self.surface = s
+        if target != self._guard_target:
+            self._guard_target = target
+            self._guard = False
         rest = self._rest_valve(angle_deg, rate, target, e) if g.rest_law else ""
         if rest:
             valve = rest
         elif -g.settle_band_deg < e < g.settle_band_deg and -g.settle_rate < rate < g.settle_rate:
             valve = HOLD
         elif g.plans and -g.fine_band_deg < s / self.k < g.fine_band_deg:
-            valve = self._plan(angle, rate, target)
+            if self._guard and -g.guard_deg < s / self.k < g.guard_deg:
+                valve = HOLD
+            else:
+                valve = self._plan(angle, rate, target)
         elif g.predictive:
             valve = HOLD
             best = abs(self._predicted_surface(HOLD, angle, rate, target)) - g.hold_preference
@@ -710,6 +730,7 @@ class PtaSlidingModeController(_FilteredValveLoop):
         if not -g.fine_band_deg < e < g.fine_band_deg:
             return ""
         samples.append(angle_deg)
+        self._guard = False
         if len(samples) > g.rest_window:
             del samples[0]
         n = len(samples)
@@ -733,6 +754,8 @@ class PtaSlidingModeController(_FilteredValveLoop):
             return HOLD
         if g.plans:
             valve = self._plan(now, 0.0, aim, g.tolerance_weight)
+            if valve != HOLD:
+                self._guard = g.guard_deg > 0.0
             if g.learn_pulse and valve != HOLD:
                 index = 0 if valve == VACUUM else 1
                 slope, offset = self._rest_jumps[index]

@@ -208,8 +208,8 @@ class PtaSmcGains:
     rest_wait: int = 6
     """Periods with the valve closed before a rest may begin: a 10 ms correcting pulse leaves the
     plate coasting at 5-10 deg/s for about that long, and a rest begun earlier took the coast for
-    an error (3: 74 of the 100 campaign instances of seeds 0 and 1 with ``guard_deg``, 6: 75,
-    10: 74)."""
+    an error (with ``guard_deg`` 1.5, pta_step campaigns of seeds 0 and 1: 3 74 of 100 passed, 6 75,
+    10 74)."""
     rest_rate: float = 5.0
     """deg/s."""
     rest_window: int = 16
@@ -238,8 +238,8 @@ class PtaSmcGains:
     this, deg, instead of planning. The rest law judges its correction at rest, on the mean of the
     measured angles; the stroke plans, on the filter's estimate of a barely moving plate, took the
     plate that a pulse pair had left 1° off for a stroke end and chased it with pulse after pulse
-    (1.0 deg: 71 of the 100 campaign instances of seeds 0 and 1, 1.25: 72, 1.5: 74, 2: 73, 3: 42,
-    off: 71). 0: off."""
+    (pta_step campaigns of seeds 0 and 1, 100 instances, with ``rest_wait`` 3: off 71 passed, 1.0
+    71, 1.25 72, 1.5 74, 2 73, 3 42; with ``rest_wait`` 6: off 70, 1.0 71, 1.5 75, 2 68). 0: off."""
     pulse_gain_bounds: tuple[float, float] = (0.6, 1.6)
     """Bounds of a measured pulse gain (ω² ±32 %, a_h ±32 %: 0.57–1.75 at the box's corners)."""
     """Fraction by which the correcting pulse's jump may differ from the nominal model's (ω² and

@@ -99,6 +99,27 @@ class EtcSmcGains:
     """k of sgn_k(s_w) (§2.4), s/rad: the boundary layer is |s_w| ≲ 1/k."""
     reach: float = 100.0
     """q, 1/s: proportional part of the reaching law ṡ_w = −M1·sgn_k(s_w) − q·s_w."""
+    reach_tracking: float = 600.0
+    """q, 1/s, on the part of |s_w| beyond ``reach_zone`` while the reference is a ramp (or was one
+    less than ``track_window_s`` ago): the reaching phase at a ramp's start and end, where the
+    reference is one frame ahead of (or past) the plate. With q = 100 the reaching law asked for
+    ≈ 1200 rad/s² at |s_w| ≈ 3.5 rad/s (the overshoot at a 270 deg/s ramp's end), below the
+    current limit; the PID brakes out of it at full voltage and won by 1-6 % of the RMS above
+    220 deg/s. 200-400 everywhere on the far side passes most of those but its gain on the speed
+    estimate's noise shakes the plate (the speed-estimate verdict failed on noisy sticky plates):
+    hence only beyond the zone."""
+    reach_zone: float = 3.0
+    """rad/s: |s_w| within which ``reach_tracking`` adds nothing: about 3σ of the speed estimate's noise
+    on a ×2 sensor (0.3-0.9 rad/s), so that the extra gain acts on a reaching phase, not on noise (at
+    2 rad/s it still raised the speed-estimate error of friction ×2 plates past its limit)."""
+    track_window_s: float = 0.05
+    """After a ramp's last sample the reaching phase it leaves (the overshoot of the extrapolated
+    frame, ≈ 3 deg at 300 deg/s, and the return) counts as tracking for this long."""
+    current_jump_a: float = 3.0
+    """In the tracking reaching phase (above), a current demand further than this from the predicted
+    current is reached deadbeat (``current_pole`` 0): the ramp start needs the full voltage at once,
+    not after the pole's 1-2 ms (with pole 0.6 the voltage rose 8, 11, 12 V over the first periods
+    of a ramp while the PID's was 12 V at once)."""
     k_friction: float = 8.0
     """k of sgn_k(ẋ) in the Coulomb term of (66), s/rad."""
     friction_share: float = 0.7
@@ -478,6 +499,10 @@ class EtcSlidingModeController:
         self.m1 = g.m1 * TWO_OVER_PI
         self.m1_near = (g.m1_near if g.m1_near > 0.0 else g.m1) * TWO_OVER_PI
         self.reach = g.reach
+        self.reach_extra = g.reach_tracking - g.reach
+        self.reach_zone = g.reach_zone
+        self.track_steps = max(round(g.track_window_s / self.timing.period_s), 0)
+        self.current_jump = g.current_jump_a
         self.m1_rest = g.m1_rest * TWO_OVER_PI
         self.k_surface = g.k_surface
         self.friction = g.friction_share * self.model.coulomb * TWO_OVER_PI
@@ -514,6 +539,15 @@ class EtcSlidingModeController:
         self._delay_cache: dict[float, tuple[float, float]] = {}
         self._set_delay(self.timing.delay_s)
         self.reset()
+
+    def _tracking(self, ef: float, xr_rate: float) -> bool:
+        """The reference is a ramp, or was one less than ``track_window_s`` ago, or is the hedged first
+        frame of one (the first change after a hold) with the plate outside the escape window (a
+        0.2 deg step of ``etc_stiction`` is not: the stiction region keeps its own gains)."""
+        ref = self.reference
+        if ref.ramp_samples:
+            return xr_rate != 0.0 or ref.since_change <= self.track_steps
+        return ref.ramp_rate != 0.0 and not -self.escape_window < ef < self.escape_window
 
     def _set_delay(self, delay_s: float) -> None:
         period = self.timing.period_s
@@ -718,6 +752,7 @@ class EtcSlidingModeController:
                                  + self.preload_term * math.atan(self.k_preload * dev_h)) / m.gain
             self.hold_target = xr
             self.escape = 0.0
+        pole = self.current_pole
         if self.holding:  # static friction holds the plate: keep the current, pass no noise on
             z_fl = self.hold_current
         else:
@@ -744,12 +779,19 @@ class EtcSlidingModeController:
                 escape = 0.0
             self.escape = escape
             self.escape_sign = 1.0 if ef > 0.0 else -1.0
+            reach = self.reach * s_w
             if xr_rate == 0.0 and -self.escape_window < ef < self.escape_window:
                 m1 = self.m1_rest if -self.hold_band < ef < self.hold_band else self.m1_near
             else:
                 m1 = self.m1
+                # the reaching phase of a ramp (its start, its end): faster reaching beyond the zone
+                zone = self.reach_zone
+                if (s_w > zone or s_w < -zone) and self._tracking(ef, xr_rate):
+                    reach += self.reach_extra * (s_w - zone if s_w > 0.0 else s_w + zone)
+                    if self.current_jump > 0.0:
+                        pole = -1.0  # decided below, against the predicted current
             accel_d = (-slope * de - m1 * math.atan(self.k_surface * s_w)
-                       - self.reach * s_w - self.escape)
+                       - reach - self.escape)
             # (65)-(66): the current that gives accel_d on the nominal model
             dev = xp - x0
             z_fl = (accel_d - m.spring * dev - m.viscous * vp - m.disturbance
@@ -763,7 +805,9 @@ class EtcSlidingModeController:
         self.demand_filtered += self.error_gain * (z_fl - self.demand_filtered)
         # second layer (67) in discrete time: equivalent control on s_z = z − z_fl
         back_emf_p = m.back_emf * vp
-        target = z_fl + self.current_pole * (z_d - z_fl) - self.disturbance_share * self.current_error
+        if pole < 0.0:  # tracking reaching phase: a large change of the demand is reached deadbeat
+            pole = 0.0 if (z_fl - z_d > self.current_jump or z_d - z_fl > self.current_jump) else self.current_pole
+        target = z_fl + pole * (z_d - z_fl) - self.disturbance_share * self.current_error
         decay = m.decay
         u = r * (target - decay * z_d) / (1.0 - decay) + back_emf_p
         supply = m.supply

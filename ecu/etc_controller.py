@@ -105,9 +105,11 @@ class EtcSmcGains:
     reference is one frame ahead of (or past) the plate. With q = 100 the reaching law asked for
     ≈ 1200 rad/s² at |s_w| ≈ 3.5 rad/s (the overshoot at a 270 deg/s ramp's end), below the
     current limit; the PID brakes out of it at full voltage and won by 1-6 % of the RMS above
-    220 deg/s. 200-400 everywhere on the far side passes most of those but its gain on the speed
-    estimate's noise shakes the plate (the speed-estimate verdict failed on noisy sticky plates):
-    hence only beyond the zone."""
+    220 deg/s (the braking curve's a_b was not the cause: 1500 changed nothing). q = 200-400 on the
+    whole of s_w while tracking passed most of those, but its gain on the speed estimate's noise
+    shook the plate (the speed-estimate verdict failed on noisy sticky plates): hence only beyond
+    the zone. The robustness argument of (46) is unchanged: a larger reaching term only shortens
+    the reaching phase, the sliding phase inside the zone keeps M1 and q."""
     reach_zone: float = 3.0
     """rad/s: |s_w| within which ``reach_tracking`` adds nothing: about 3σ of the speed estimate's noise
     on a ×2 sensor (0.3-0.9 rad/s), so that the extra gain acts on a reaching phase, not on noise (at

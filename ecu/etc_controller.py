@@ -110,10 +110,11 @@ class EtcSmcGains:
     shook the plate (the speed-estimate verdict failed on noisy sticky plates): hence only beyond
     the zone. The robustness argument of (46) is unchanged: a larger reaching term only shortens
     the reaching phase, the sliding phase inside the zone keeps M1 and q."""
-    reach_zone: float = 3.0
-    """rad/s: |s_w| within which ``reach_tracking`` adds nothing: about 3σ of the speed estimate's noise
-    on a ×2 sensor (0.3-0.9 rad/s), so that the extra gain acts on a reaching phase, not on noise (at
-    2 rad/s it still raised the speed-estimate error of friction ×2 plates past its limit)."""
+    reach_zone: float = 3.5
+    """rad/s: |s_w| within which ``reach_tracking`` adds nothing: about 4σ of the speed estimate's noise
+    on a ×2 sensor (0.3-0.9 rad/s), so that the extra gain acts on a reaching phase, not on noise. Over
+    the box at seeds 0 and 1: 2 rad/s raised the speed-estimate error of noisy friction ×2 plates past
+    its limit (three instances), 3 rad/s one instance per seed, 3.5 one at seed 0 (0.254, was 0.244)."""
     track_window_s: float = 0.05
     """After a ramp's last sample the reaching phase it leaves (the overshoot of the extrapolated
     frame, ≈ 3 deg at 300 deg/s, and the return) counts as tracking for this long."""

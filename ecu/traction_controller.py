@@ -534,6 +534,13 @@ class TractionSmcGains:
     """The torque equation is not trusted above the rev limit minus this."""
     equivalent_tau_s: float = 0.0
     """Extra filter of the force used in Â (0: none; a lagging Â lets the slip drift)."""
+    accel_fit_tau_s: float = 0.1
+    """Memory of the line fit of the undriven-wheel speed (:class:`VehicleSlope`) whose slope V̇ replaces
+    the model's −a1·V² + b1·F̂ in Â (52): Â = −ā2·w + b̄2·F̂ − (w/V)·V̇/r. The model's V̇ carries the
+    mass and drag error of the box and the estimate's error divided by the ECU's mass (a car 25 %
+    heavier with an estimate 8 % high: V̇ 35 % high, ≈ 6 rad/s² of Â at σ = 1.2, more than M), which
+    biases u_eq toward more slip; the measured one has only the speed noise (≈ 0.15 m/s² after 10
+    samples, 0.6 rad/s² of Â). 0: the model."""
     min_speed_m_s: float = 1.0
     actuation_delay_s: float = 0.0
     """From the samples to the new multiplier acting at the engine (when the caller does not
@@ -552,6 +559,15 @@ class TractionSmcGains:
     force back). Campaign over the box (``tools.traction_campaign --instances 50 --seeds
     0,1,2 --controllers smc``): 0 passes snow 50, 50, 51 and wet 51, 47, 51 of 52 per seed;
     0.005 passes snow 52, 51, 52 and wet 51, 49, 51."""
+    knee_confirm: bool = True
+    """A knee seen by the slope test is taken only when the next sample, against the same anchor, still
+    shows it (the slip still risen by ``slope_slip``, the slope still below the threshold). The anchor
+    is the lowest slip since the last test, a noise minimum, so a single-sample slip spike on the
+    linear part can fake a bent curve: the slip's noise is σ ≈ 0.004 at 18 km/h (two wheel speeds of
+    σ 0.05 km/h), and during a tip-in the force rises 10 % per sample (traction_dry, instance 31 of
+    ``canhil campaign traction_dry --instances 50``: a "knee" at 0.11 s from a slip of 0.007 to 0.030
+    in two samples, the true rise 0.005, the true slope 3× the threshold; the car then stayed cut,
+    mean multiplier 0.953). A real knee costs one period more."""
     spin_slip: float = 0.25
     """Intervene above this slip in any case (a spinning wheel)."""
     grip_release: float = 3.0
@@ -658,6 +674,7 @@ class TractionSlidingModeController:
         self.memory_decay = math.exp(-period_s / g.peak_memory_s)
         self.radius = self.nominal.wheel_radius_m
         self.full_share = LowPass(g.release_s, period_s)
+        self.accel_fit = VehicleSlope(period_s, g.accel_fit_tau_s) if g.accel_fit_tau_s > 0.0 else None
         self.reset()
 
     def reset(self) -> None:
@@ -669,6 +686,8 @@ class TractionSlidingModeController:
         self.slow_force.value = 0.0
         self._first = True
         self.slip = 0.0
+        if self.accel_fit is not None:
+            self.accel_fit.restart()
         self._release()
 
     def _release(self) -> None:
@@ -682,6 +701,7 @@ class TractionSlidingModeController:
         self.reach_start = 0.0
         self._anchor_slip = math.inf
         self._anchor_force = 0.0
+        self._knee_pending = False
         self.full_share.value = 0.0
         # climb_rate is replaced every step by λ·(F^r − F̂); the value here only seeds it
         self.switch = PeriodicSwitchingOptimizer(1.0, 1.0, g.alpha_min_n, self.period_s, 0.0)
@@ -712,15 +732,25 @@ class TractionSlidingModeController:
             return True
         if slip <= anchor or slip < g.stable_slip:
             self._anchor_slip, self._anchor_force = slip, force
+            self._knee_pending = False
             return False
         rise = slip - anchor
         if rise < g.slope_slip:
+            # (a pending knee whose slip fell back below the test's rise was the slip's noise)
+            self._knee_pending = False
             return False
         slope = (force - self._anchor_force) / rise
-        self._anchor_slip, self._anchor_force = slip, force
         if force <= 0.0 or slope < g.knee_elasticity * force / slip:
+            if g.knee_confirm and not self._knee_pending:
+                # confirm on the next sample, against the same anchor
+                self._knee_pending = True
+                return False
+            self._knee_pending = False
+            self._anchor_slip, self._anchor_force = slip, force
             self.knee_slip = max(anchor, slip - g.knee_backoff_slip) if g.knee_backoff_slip > 0.0 else anchor
             return True
+        self._knee_pending = False
+        self._anchor_slip, self._anchor_force = slip, force
         return False
 
     def step(self, engine_rpm: float, throttle_deg: float, driven_kmh: float,
@@ -735,6 +765,8 @@ class TractionSlidingModeController:
                            wheel if driven_kmh > 0.0 else None)
         w = engine_rpm * RPM_TO_RAD_S / nom.gear_ratio
         v = max(vehicle, g.min_speed_m_s) / self.radius
+        if self.accel_fit is not None:
+            self.accel_fit.update(vehicle)
         if self._first:
             self.slow_force.value = force
             self._first = False
@@ -803,8 +835,13 @@ class TractionSlidingModeController:
         """Â (52) and B̂ (53) of σ̇ = (A + B·u)/V (51) on the slow model (49)."""
         nom = self.nominal
         b_hat = nom.a3_bar * self.estimator.torque
-        a_hat = (-nom.a2_bar * w + nom.b2_bar * slow + nom.a1 * w * v
-                 - nom.b1 * slow * w / v)
+        fit = self.accel_fit
+        if fit is not None and fit.count >= 3:
+            # the vehicle's acceleration measured (the slope of the undriven-wheel speed), not modelled
+            a_hat = -nom.a2_bar * w + nom.b2_bar * slow - w / v * fit.slope / self.radius
+        else:
+            a_hat = (-nom.a2_bar * w + nom.b2_bar * slow + nom.a1 * w * v
+                     - nom.b1 * slow * w / v)
         return a_hat, b_hat
 
     def _switching(self, force: float, a_hat: float) -> tuple[float, float]:

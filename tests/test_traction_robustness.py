@@ -13,9 +13,10 @@ from plant_emulator.tolerances import DEFAULT_VEHICLES, TRACTION_BOX
 
 
 def run(name: str, vehicle: dict[str, float], tmp_path: Path, controller: str = "smc",
-        params: dict[str, float] | None = None) -> RunResult:
+        params: dict[str, float] | None = None, seed: int = 0) -> RunResult:
     scenario = dataclasses.replace(load_scenarios()[name], plot=None)
-    return scenario.run(RunConfig(vehicle=vehicle, controller=controller, params=params or {}), tmp_path)
+    return scenario.run(RunConfig(seed=seed, vehicle=vehicle, controller=controller, params=params or {}),
+                        tmp_path)
 
 
 def verdict(result: RunResult, prefix: str) -> float:
@@ -158,12 +159,39 @@ def test_slip_band_limit_is_the_instance_bound_where_u_min_cannot_hold_a_spin(tm
 def test_spin_gate_leaves_a_torque_limited_launch_uncut(tmp_path: Path) -> None:
     """traction_dry instance 30: a drive-line shuffle after the tip-in looks like a knee (the force stops
     rising with the slip) where u_eq = −Â/B̂ is 1.66: full torque cannot carry the tire past that force.
-    With the gate the SMC never cuts and equals no control; without it the cut pumps the shuffle and
-    costs more than the 1 % the dry verdict allows."""
+    With the gate the SMC never cuts and equals no control; without it (and without the knee
+    confirmation, which since instance 31 also stops this knee) the cut pumps the shuffle and costs more
+    than the 1 % the dry verdict allows."""
     vehicle = TRACTION_BOX.sample(50, 0)[30]
     gated = run("traction_dry", vehicle, tmp_path / "gated")
-    ungated = run("traction_dry", vehicle, tmp_path / "ungated", params={"spin_gate": 0.0})
+    ungated = run("traction_dry", vehicle, tmp_path / "ungated", params={"spin_gate": 0.0, "knee_confirm": 0.0})
     none = run("traction_dry", vehicle, tmp_path / "none", controller="none")
     assert gated.metrics["multiplier_mean"] == 1.0
     assert gated.metrics["force_ratio"] == pytest.approx(none.metrics["force_ratio"], abs=1e-3)
     assert ungated.metrics["force_ratio"] < none.metrics["force_ratio"] - 0.01
+
+
+def test_knee_confirmation_ignores_a_slip_spike_in_the_tip_in(tmp_path: Path) -> None:
+    """traction_dry instance 31 (noise seed 31 as in the campaign): two samples of slip noise (0.007 to
+    0.030, the true slip 0.016 to 0.021) during the tip-in read as a bent curve. Confirmed on the next
+    sample, the knee is not taken and the SMC equals no control; unconfirmed it cuts and stays cut."""
+    vehicle = TRACTION_BOX.sample(50, 0)[31]
+    confirmed = run("traction_dry", vehicle, tmp_path / "confirmed", seed=31)
+    unconfirmed = run("traction_dry", vehicle, tmp_path / "unconfirmed", params={"knee_confirm": 0.0}, seed=31)
+    none = run("traction_dry", vehicle, tmp_path / "none", controller="none", seed=31)
+    assert confirmed.metrics["multiplier_mean"] == 1.0
+    assert confirmed.metrics["force_ratio"] == pytest.approx(none.metrics["force_ratio"], abs=1e-3)
+    assert unconfirmed.metrics["multiplier_mean"] < 0.98
+
+
+def test_measured_vehicle_acceleration_holds_the_slip_at_the_peak(tmp_path: Path) -> None:
+    """traction_wet instance 4 (mass +25 %, engine -10 %, radius +3 %, the inertias high): with the
+    model's V̇ = F̂/m - drag in Â the equivalent control asks for too much torque (V̇ 35 % high), the slip
+    walks from 0.09 to 0.25 while sliding and the force ratio falls below the tuned DOFSAC's; with the
+    measured V̇ it beats it."""
+    vehicle = TRACTION_BOX.sample(50, 0)[4]
+    measured = run("traction_wet", vehicle, tmp_path / "measured", seed=4)
+    modelled = run("traction_wet", vehicle, tmp_path / "modelled", params={"accel_fit_tau_s": 0.0}, seed=4)
+    dofsac = run("traction_wet", vehicle, tmp_path / "dofsac", controller="dofsac", seed=4)
+    assert measured.metrics["force_ratio"] > dofsac.metrics["force_ratio"] + 0.001
+    assert modelled.metrics["force_ratio"] < dofsac.metrics["force_ratio"]

@@ -202,6 +202,8 @@ class WheelForceEstimator:
         self.vehicle_weight = vehicle_weight
         self.hold_untrusted = hold_untrusted
         self.inertia_uncertainty = inertia_uncertainty
+        self.spin_inertia_uncertainty = 0.0
+        self.spinning = False
         self.inertia_trust_share = inertia_trust_share
         self.hold_follow_s = hold_follow_s
         self.clamp_traction = True
@@ -288,6 +290,13 @@ class WheelForceEstimator:
             self.torque_force = self.raw = torque_force
             trusted = (-self.torque_step < torque - self._torque_prev < self.torque_step
                        and engine_rpm < self.cut_rpm and self._rpm_prev < self.cut_rpm)
+            if (self.spin_inertia_uncertainty > 0.0 and self.spinning and we > we_prev
+                    and self.spin_inertia_uncertainty * self.engine_inertia_w * (we - we_prev) / (period * r)
+                    > self.inertia_trust_share * max(abs(self._force), 200.0)):
+                # the controller's reaching phase and the engine still accelerating (a wheel
+                # spinning up that u_min cannot stop: ice): the inertia's spread alone makes the
+                # torque equation wrong by more than the trusted share of the force
+                trusted = False
             if self.inertia_uncertainty > 0.0:
                 # a strong engine acceleration (a spin-up): the inertia's spread alone makes
                 # the torque equation wrong by more than the trusted share of the force
@@ -526,6 +535,13 @@ class TractionSmcGains:
     passes into the fit), so off."""
     hold_follow_s: float = 0.0
     """For this long after a hold starts the blend still follows the twist with the learned drift."""
+    spin_inertia_uncertainty: float = 0.15
+    """As ``inertia_uncertainty``, but only in the reaching phase and while the engine still
+    accelerates (a spin-up that u_min cannot stop): the torque equation is then not trusted and the
+    hold (line fit, restarted when the phase started) carries the estimate. On ice the wheel spins
+    up to the rev limit in ≈ 0.22 s at ≈ 1200 rad/s² of engine acceleration, and the torque route
+    read 1.5 kN for the true 425 N (engine inertia +15 %, map −10 %, radius +3 %) until the fuel-cut
+    hold began at the rev limit. 0: off."""
     inertia_uncertainty: float = 0.0
     """Relative spread of the engine inertia by which the torque equation is distrusted during
     a strong engine acceleration (0: off; 0.15 was tried: traction_dry then cuts needlessly on
@@ -675,6 +691,7 @@ class TractionSlidingModeController:
         self.radius = self.nominal.wheel_radius_m
         self.full_share = LowPass(g.release_s, period_s)
         self.accel_fit = VehicleSlope(period_s, g.accel_fit_tau_s) if g.accel_fit_tau_s > 0.0 else None
+        self.estimator.spin_inertia_uncertainty = g.spin_inertia_uncertainty
         self.reset()
 
     def reset(self) -> None:
@@ -761,6 +778,7 @@ class TractionSlidingModeController:
         est = self.estimator
         vehicle = undriven_kmh * KMH_TO_M_S
         wheel = driven_kmh * KMH_TO_M_S
+        est.spinning = self.reaching
         force = est.update(engine_rpm, throttle_deg, vehicle,
                            wheel if driven_kmh > 0.0 else None)
         w = engine_rpm * RPM_TO_RAD_S / nom.gear_ratio

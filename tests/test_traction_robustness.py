@@ -195,3 +195,14 @@ def test_measured_vehicle_acceleration_holds_the_slip_at_the_peak(tmp_path: Path
     dofsac = run("traction_wet", vehicle, tmp_path / "dofsac", controller="dofsac", seed=4)
     assert measured.metrics["force_ratio"] > dofsac.metrics["force_ratio"] + 0.001
     assert modelled.metrics["force_ratio"] < dofsac.metrics["force_ratio"]
+
+
+def test_spin_up_on_ice_is_held_not_read_from_the_torque_equation(tmp_path: Path) -> None:
+    """traction_mu_jump instance 9 (engine inertia +15 %, map -10 %, radius +3 %): on ice the wheel spins
+    up to the rev limit in about 0.22 s, where the torque equation reads about 1.5 kN for the true 425 N;
+    held from the start of the reaching phase (the line fit), the estimate error passes the limit."""
+    vehicle = TRACTION_BOX.sample(50, 0)[9]
+    held = run("traction_mu_jump", vehicle, tmp_path / "held", seed=9)
+    read = run("traction_mu_jump", vehicle, tmp_path / "read", params={"spin_inertia_uncertainty": 0.0}, seed=9)
+    assert verdict(held, "force estimate error") <= 0.15
+    assert verdict(read, "force estimate error") > 0.15

@@ -153,11 +153,14 @@ class EtcSmcGains:
     ``rest_window_s`` (σ/√n of the fused sensors: ≈ 0.02 deg for a worn x1.5 sensor at 8 samples) must
     lie inside the hold band, and it must differ from the mean of the window before by less than
     ``rest_band_deg`` (the plate at rest), for ``rest_window_s`` in a row."""
-    rest_band_deg: float = 0.05
-    """Largest move of the windowed mean angle over one ``rest_window_s`` for a plate at rest: 0.05 deg
-    in 8 ms is 6 deg/s (0.1 rad/s), at which the plate coasts ≈ 0.001 deg on its Coulomb friction;
-    the difference of two 8-sample means has σ ≈ 0.027 deg on a x1.5 sensor. A hold begun on a plate
-    moving at 20-40 deg/s (what the single-sample test let through) coasted 0.05 deg out of it."""
+    rest_band_deg: float = 0.07
+    """Largest move of the windowed mean angle over one ``rest_window_s`` for a plate at rest: 0.07 deg
+    in 8 ms is 9 deg/s (0.15 rad/s), at which even a x0.5 plate coasts ≈ 0.01 deg on its Coulomb
+    friction. The difference of two 8-sample means of a plate at rest has σ ≈ 0.035 deg on a x2 sensor:
+    at 0.05 deg (1.4σ) one window in six failed, so eight in a row rarely passed and a plate at rest on
+    a noisy sensor waited 30-60 ms to be held while the law shook it (at 2σ: one in twenty). A hold
+    begun on a plate moving at 20-40 deg/s (what the single-sample test let through) coasted 0.05 deg
+    out of it; this band is far below that."""
     rest_hold_band_deg: float = 0.08
     """|mean angle − x_r| over ``rest_window_s`` below which a plate at rest is held: inside the verdict
     band (0.1 deg) by ≈ 1σ of the 8-sample mean of a x2 sensor, and wider than ``hold_band_deg`` on ē, where
@@ -182,6 +185,13 @@ class EtcSmcGains:
     position_gain: float = 1.0
     """Weight of the new measurement in the angle the law uses: x = ŷ + g·(y − ŷ), ŷ the
     observer's one-step prediction (1: the raw sample; < 1 filters the sensor noise)."""
+    position_gain_near: float = 0.5
+    """The same weight in the stiction region (a held setpoint, |ē| within ``escape_window_deg``), for
+    the law only (the hold's and the rest test's means keep the raw samples): there a sample's noise
+    (0.07 deg on a x2 sensor, through C1 and the switching term about 1 A of demand) exceeds the whole
+    static-friction band of a x0.5 plate (±0.4 A) and shook such plates so that they never came to rest
+    to be held; half the innovation halves it (over the box at seed 0, with ``rest_band_deg`` 0.07:
+    43 of 50 instances pass instead of 35)."""
     ramp_speed_share: float = RAMP_SPEED_SHARE
     """A setpoint change is a ramp sample if its rate (the change over the interval since the
     previous change) is at most this share of the nominal plate's no-load speed at full supply
@@ -510,6 +520,7 @@ class EtcSlidingModeController:
                                     g.ramp_hold_extra_s, start_share=g.ramp_start_share,
                                     frame_s=g.setpoint_frame_s)
         self.position_gain = g.position_gain
+        self.position_gain_near = g.position_gain_near
         self._delay_key = -1
         self._delay_cache: dict[float, tuple[float, float]] = {}
         self._set_delay(self.timing.delay_s)
@@ -549,6 +560,7 @@ class EtcSlidingModeController:
         self.current_error = 0.0
         self.predicted_current = 0.0
         self.escape = 0.0
+        self._near = False
         self.error_filtered = 0.0
         self.holding = False
         self.hold_current = 0.0
@@ -591,6 +603,9 @@ class EtcSlidingModeController:
         v = m.observe(x, current_a)
         if self.position_gain != 1.0 and started:
             x -= (1.0 - self.position_gain) * m.observer.e_y
+        x_law = x  # the angle the law uses; in the stiction region it leans on the observer's prediction
+        if self._near and started:
+            x_law = x - (1.0 - self.position_gain_near) * m.observer.e_y
         d = self.delay
         if started:  # (17) on the current equation: measured minus predicted
             predicted = self.predicted_current
@@ -607,9 +622,9 @@ class EtcSlidingModeController:
         steady_old = (m.voltage - back_emf) / r
         z_d = steady_old + (current_a - steady_old) * self.decay_delay
         x0 = m.x0
-        xp = x + v * d
+        xp = x_law + v * d
         if v > 0.05 or v < -0.05:
-            accel = (m.gain * current_a + m.spring * (x - x0) + m.viscous * v + m.disturbance
+            accel = (m.gain * current_a + m.spring * (x_law - x0) + m.viscous * v + m.disturbance
                      - (m.preload if x > x0 else -m.preload) - (m.coulomb if v > 0 else -m.coulomb))
             vp = v + accel * d
         else:
@@ -759,6 +774,8 @@ class EtcSlidingModeController:
             z_fl = lim
         elif z_fl < -lim:
             z_fl = -lim
+        # the next period's law is in the stiction region (decided on this period's reference and ē)
+        self._near = xr_rate == 0.0 and -self.escape_window < ef < self.escape_window
         self.current_demand = z_fl
         self.demand_filtered += self.error_gain * (z_fl - self.demand_filtered)
         # second layer (67) in discrete time: equivalent control on s_z = z − z_fl

@@ -774,8 +774,10 @@ class EtcSlidingModeController:
             z_fl = lim
         elif z_fl < -lim:
             z_fl = -lim
-        # the next period's law is in the stiction region (decided on this period's reference and ē)
-        self._near = xr_rate == 0.0 and -self.escape_window < ef < self.escape_window
+        # the next period's law is in the stiction region of a step's target (decided on this period's
+        # reference and ē; not at the end of a ramp, where the plate arrives moving)
+        self._near = (xr_rate == 0.0 and -self.escape_window < ef < self.escape_window
+                      and self.reference.ramp_samples == 0)
         self.current_demand = z_fl
         self.demand_filtered += self.error_gain * (z_fl - self.demand_filtered)
         # second layer (67) in discrete time: equivalent control on s_z = z − z_fl

@@ -186,12 +186,15 @@ class EtcSmcGains:
     """Weight of the new measurement in the angle the law uses: x = ŷ + g·(y − ŷ), ŷ the
     observer's one-step prediction (1: the raw sample; < 1 filters the sensor noise)."""
     position_gain_near: float = 0.5
-    """The same weight in the stiction region (a held setpoint, |ē| within ``escape_window_deg``), for
-    the law only (the hold's and the rest test's means keep the raw samples): there a sample's noise
-    (0.07 deg on a x2 sensor, through C1 and the switching term about 1 A of demand) exceeds the whole
-    static-friction band of a x0.5 plate (±0.4 A) and shook such plates so that they never came to rest
-    to be held; half the innovation halves it (over the box at seed 0, with ``rest_band_deg`` 0.07:
-    43 of 50 instances pass instead of 35)."""
+    """The same weight in the stiction region of a step's target (the setpoint constant and not the end
+    of a ramp, |ē| within ``escape_window_deg``), for the law only (the hold's and the rest test's means
+    keep the raw samples): there a sample's noise (0.07 deg on a x2 sensor, through C1 and the switching
+    term about 1 A of demand) exceeds the whole static-friction band of a x0.5 plate (±0.4 A) and shook
+    such plates so that they never came to rest to be held; half the innovation halves it. Over the box
+    (``etc_stiction``, 50 instances, with ``rest_band_deg`` 0.07): 43 instead of 35 pass at seed 0,
+    37 instead of 35 at seed 1 (0.4: 38 and 42; 0.3: 41 at seed 0). The price is lag: the prediction
+    assumes the nominal friction, so a low-friction plate that broke away is seen late and can overshoot
+    the 0.1 deg band (the remaining failures of that kind)."""
     ramp_speed_share: float = RAMP_SPEED_SHARE
     """A setpoint change is a ramp sample if its rate (the change over the interval since the
     previous change) is at most this share of the nominal plate's no-load speed at full supply

@@ -576,6 +576,7 @@ class EtcSlidingModeController:
         self._hold_n = 0
         self._last_xr = 0.0
         self._ef_history = [0.0] * self.motion_steps
+        self._xr_history = [0.0] * self.motion_steps
         self._x_history = [0.0] * (2 * self.rest_steps)
         self._x_index = 0
         self._x_count = 0
@@ -673,6 +674,10 @@ class EtcSlidingModeController:
         k = self._ef_index
         moved = ef - hist[k]
         hist[k] = ef
+        # the plate's own move over the window (ē's move less the reference's: the first frame after
+        # a hold extrapolates x_r, and ē relative to it stood still while the plate moved)
+        moved_plate = moved + xr - self._xr_history[k]
+        self._xr_history[k] = xr
         self._ef_index = k + 1 if k + 1 < len(hist) else 0
         self.current_filtered += self.error_gain * (current_a - self.current_filtered)
         # sums of the measured angle over the last ``rest_steps`` samples and over the ones before
@@ -746,7 +751,7 @@ class EtcSlidingModeController:
             raw = x - xr
             # broken away: ē fell by more than the motion band over the window (the speed estimate
             # cannot tell: its model's friction is not the plate's)
-            approach = moved if ef < 0.0 else -moved
+            approach = moved_plate if ef < 0.0 else -moved_plate
             if escape * raw < 0.0 or ef * self.escape_sign < 0.0:
                 escape = 0.0  # past the target: the plate has broken away
             friction = self.friction * math.atan(self.k_friction * vp)

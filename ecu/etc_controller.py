@@ -107,7 +107,8 @@ class EtcSmcGains:
     """k of sgn_k(x − x0) in the preload term of (66), 1/rad."""
     escape_rate: float = 20000.0
     """Stiction escape, rad/s³: while the plate near the target is outside the hold band and
-    not approaching it (ē fell by less than ``motion_band_deg`` over ``motion_window_s``),
+    not approaching it (its filtered angle moved towards it by less than ``motion_band_deg`` over
+    ``motion_window_s``),
     β of (46) grows at this rate until the plate breaks away. Robustness (46): β must exceed
     the friction error |Δμ|; it is found on line instead of assumed (static friction of the
     box: 0.5 to 2.6 times the nominal Coulomb level)."""
@@ -749,8 +750,8 @@ class EtcSlidingModeController:
             # when ē changes sign (no wind-up, no hunting)
             escape = self.escape
             raw = x - xr
-            # broken away: ē fell by more than the motion band over the window (the speed estimate
-            # cannot tell: its model's friction is not the plate's)
+            # broken away: the plate (its filtered angle) moved towards the target by more than the motion
+            # band over the window (the speed estimate cannot tell: its model's friction is not the plate's)
             approach = moved_plate if ef < 0.0 else -moved_plate
             if escape * raw < 0.0 or ef * self.escape_sign < 0.0:
                 escape = 0.0  # past the target: the plate has broken away

@@ -752,6 +752,8 @@ class EtcSlidingModeController:
             raw = x - xr
             # broken away: the plate (its filtered angle) moved towards the target by more than the motion
             # band over the window (the speed estimate cannot tell: its model's friction is not the plate's)
+            if self.reference.ramp_samples:  # along a ramp: ē to the moving x_r, as before
+                moved_plate = moved
             approach = moved_plate if ef < 0.0 else -moved_plate
             if escape * raw < 0.0 or ef * self.escape_sign < 0.0:
                 escape = 0.0  # past the target: the plate has broken away

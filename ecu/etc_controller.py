@@ -131,7 +131,8 @@ class EtcSmcGains:
     """k of sgn_k(x − x0) in the preload term of (66), 1/rad."""
     escape_rate: float = 20000.0
     """Stiction escape, rad/s³: while the plate near the target is outside the hold band and
-    not approaching it (ē fell by less than ``motion_band_deg`` over ``motion_window_s``),
+    not approaching it (its filtered angle moved towards it by less than ``motion_band_deg`` over
+    ``motion_window_s``),
     β of (46) grows at this rate until the plate breaks away. Robustness (46): β must exceed
     the friction error |Δμ|; it is found on line instead of assumed (static friction of the
     box: 0.5 to 2.6 times the nominal Coulomb level)."""
@@ -177,11 +178,14 @@ class EtcSmcGains:
     ``rest_window_s`` (σ/√n of the fused sensors: ≈ 0.02 deg for a worn x1.5 sensor at 8 samples) must
     lie inside the hold band, and it must differ from the mean of the window before by less than
     ``rest_band_deg`` (the plate at rest), for ``rest_window_s`` in a row."""
-    rest_band_deg: float = 0.05
-    """Largest move of the windowed mean angle over one ``rest_window_s`` for a plate at rest: 0.05 deg
-    in 8 ms is 6 deg/s (0.1 rad/s), at which the plate coasts ≈ 0.001 deg on its Coulomb friction;
-    the difference of two 8-sample means has σ ≈ 0.027 deg on a x1.5 sensor. A hold begun on a plate
-    moving at 20-40 deg/s (what the single-sample test let through) coasted 0.05 deg out of it."""
+    rest_band_deg: float = 0.07
+    """Largest move of the windowed mean angle over one ``rest_window_s`` for a plate at rest: 0.07 deg
+    in 8 ms is 9 deg/s (0.15 rad/s), at which even a x0.5 plate coasts ≈ 0.01 deg on its Coulomb
+    friction. The difference of two 8-sample means of a plate at rest has σ ≈ 0.035 deg on a x2 sensor:
+    at 0.05 deg (1.4σ) one window in six failed, so eight in a row rarely passed and a plate at rest on
+    a noisy sensor waited 30-60 ms to be held while the law shook it (at 2σ: one in twenty). A hold
+    begun on a plate moving at 20-40 deg/s (what the single-sample test let through) coasted 0.05 deg
+    out of it; this band is far below that."""
     rest_hold_band_deg: float = 0.08
     """|mean angle − x_r| over ``rest_window_s`` below which a plate at rest is held: inside the verdict
     band (0.1 deg) by ≈ 1σ of the 8-sample mean of a x2 sensor, and wider than ``hold_band_deg`` on ē, where
@@ -206,6 +210,16 @@ class EtcSmcGains:
     position_gain: float = 1.0
     """Weight of the new measurement in the angle the law uses: x = ŷ + g·(y − ŷ), ŷ the
     observer's one-step prediction (1: the raw sample; < 1 filters the sensor noise)."""
+    position_gain_near: float = 0.5
+    """The same weight in the stiction region of a step's target (the setpoint constant and not the end
+    of a ramp, |ē| within ``escape_window_deg``), for the law only (the hold's and the rest test's means
+    keep the raw samples): there a sample's noise (0.07 deg on a x2 sensor, through C1 and the switching
+    term about 1 A of demand) exceeds the whole static-friction band of a x0.5 plate (±0.4 A) and shook
+    such plates so that they never came to rest to be held; half the innovation halves it. Over the box
+    (``etc_stiction``, 50 instances, with ``rest_band_deg`` 0.07): 43 instead of 35 pass at seed 0,
+    37 instead of 35 at seed 1 (0.4: 38 and 42; 0.3: 41 at seed 0). The price is lag: the prediction
+    assumes the nominal friction, so a low-friction plate that broke away is seen late and can overshoot
+    the 0.1 deg band (the remaining failures of that kind)."""
     ramp_speed_share: float = RAMP_SPEED_SHARE
     """A setpoint change is a ramp sample if its rate (the change over the interval since the
     previous change) is at most this share of the nominal plate's no-load speed at full supply
@@ -538,6 +552,7 @@ class EtcSlidingModeController:
                                     g.ramp_hold_extra_s, start_share=g.ramp_start_share,
                                     frame_s=g.setpoint_frame_s)
         self.position_gain = g.position_gain
+        self.position_gain_near = g.position_gain_near
         self._delay_key = -1
         self._delay_cache: dict[float, tuple[float, float]] = {}
         self._set_delay(self.timing.delay_s)
@@ -586,6 +601,7 @@ class EtcSlidingModeController:
         self.current_error = 0.0
         self.predicted_current = 0.0
         self.escape = 0.0
+        self._near = False
         self.error_filtered = 0.0
         self.holding = False
         self.hold_current = 0.0
@@ -598,6 +614,7 @@ class EtcSlidingModeController:
         self._hold_n = 0
         self._last_xr = 0.0
         self._ef_history = [0.0] * self.motion_steps
+        self._xr_history = [0.0] * self.motion_steps
         self._x_history = [0.0] * (2 * self.rest_steps)
         self._x_index = 0
         self._x_count = 0
@@ -628,6 +645,9 @@ class EtcSlidingModeController:
         v = m.observe(x, current_a)
         if self.position_gain != 1.0 and started:
             x -= (1.0 - self.position_gain) * m.observer.e_y
+        x_law = x  # the angle the law uses; in the stiction region it leans on the observer's prediction
+        if self._near and started:
+            x_law = x - (1.0 - self.position_gain_near) * m.observer.e_y
         d = self.delay
         if started:  # (17) on the current equation: measured minus predicted
             predicted = self.predicted_current
@@ -644,9 +664,9 @@ class EtcSlidingModeController:
         steady_old = (m.voltage - back_emf) / r
         z_d = steady_old + (current_a - steady_old) * self.decay_delay
         x0 = m.x0
-        xp = x + v * d
+        xp = x_law + v * d
         if v > 0.05 or v < -0.05:
-            accel = (m.gain * current_a + m.spring * (x - x0) + m.viscous * v + m.disturbance
+            accel = (m.gain * current_a + m.spring * (x_law - x0) + m.viscous * v + m.disturbance
                      - (m.preload if x > x0 else -m.preload) - (m.coulomb if v > 0 else -m.coulomb))
             vp = v + accel * d
         else:
@@ -692,6 +712,10 @@ class EtcSlidingModeController:
         k = self._ef_index
         moved = ef - hist[k]
         hist[k] = ef
+        # the plate's own move over the window (ē's move less the reference's: the first frame after
+        # a hold extrapolates x_r, and ē relative to it stood still while the plate moved)
+        moved_plate = moved + xr - self._xr_history[k]
+        self._xr_history[k] = xr
         self._ef_index = k + 1 if k + 1 < len(hist) else 0
         self.current_filtered += self.error_gain * (current_a - self.current_filtered)
         # sums of the measured angle over the last ``rest_steps`` samples and over the ones before
@@ -764,9 +788,11 @@ class EtcSlidingModeController:
             # when ē changes sign (no wind-up, no hunting)
             escape = self.escape
             raw = x - xr
-            # broken away: ē fell by more than the motion band over the window (the speed estimate
-            # cannot tell: its model's friction is not the plate's)
-            approach = moved if ef < 0.0 else -moved
+            # broken away: the plate (its filtered angle) moved towards the target by more than the motion
+            # band over the window (the speed estimate cannot tell: its model's friction is not the plate's)
+            if self.reference.ramp_samples:  # along a ramp: ē to the moving x_r, as before
+                moved_plate = moved
+            approach = moved_plate if ef < 0.0 else -moved_plate
             if escape * raw < 0.0 or ef * self.escape_sign < 0.0:
                 escape = 0.0  # past the target: the plate has broken away
             friction = self.friction * math.atan(self.k_friction * vp)
@@ -804,6 +830,10 @@ class EtcSlidingModeController:
             z_fl = lim
         elif z_fl < -lim:
             z_fl = -lim
+        # the next period's law is in the stiction region of a step's target (decided on this period's
+        # reference and ē; not at the end of a ramp, where the plate arrives moving)
+        self._near = (xr_rate == 0.0 and -self.escape_window < ef < self.escape_window
+                      and self.reference.ramp_samples == 0)
         self.current_demand = z_fl
         self.demand_filtered += self.error_gain * (z_fl - self.demand_filtered)
         # second layer (67) in discrete time: equivalent control on s_z = z − z_fl

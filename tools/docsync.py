@@ -179,6 +179,18 @@ def _render_campaign_rates() -> str:
             + f"\n| all | {passed} / {total} | {100 * passed / total:.0f} % |\n")
 
 
+def _render_ecu_campaign(prefix: str) -> str:
+    """The campaign of :func:`_render_campaign`, the scenarios of one loop (``prefix``): pass count and
+    every failed verdict with its number of runs."""
+    rows = []
+    for s in _campaign_summaries():
+        if not s.scenario.startswith(prefix):
+            continue
+        failed = "; ".join(f"{name} ({n})" for name, n in s.failed_counts()) or "none"
+        rows.append(f"| `{s.scenario}` | {s.passed} / {s.runs} | {failed} |")
+    return "| scenario | vehicles passed | failed verdicts (runs) |\n|---|---|---|\n" + "\n".join(rows) + "\n"
+
+
 MARGIN_TOLERANCE = 0.03
 MARGIN_STEPS = 8
 
@@ -268,6 +280,9 @@ SECTIONS: dict[str, Section] = {
     "ecu-pta-step": Section("docs/ecu.md", _render_pta_step),
     "ecu-order-closed-loop": Section("docs/ecu.md", _render_order_closed_loop),
     "ecu-etc-table": Section("docs/ecu.md", _render_etc_table),
+    "ecu-etc-campaign": Section("docs/ecu.md", lambda: _render_ecu_campaign("etc_"), slow=True),
+    "ecu-pta-campaign": Section("docs/ecu.md", lambda: _render_ecu_campaign("pta_"), slow=True),
+    "ecu-traction-campaign": Section("docs/ecu.md", lambda: _render_ecu_campaign("traction_"), slow=True),
     "dut-contract-ecu-etc": Section("docs/dut.md", lambda: _render_dut_contract("ecu", "etc")),
     "dut-contract-plant-etc": Section("docs/dut.md", lambda: _render_dut_contract("plant", "etc")),
 }

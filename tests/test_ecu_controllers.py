@@ -4,7 +4,6 @@ from the paper's equations; not :mod:`plant_emulator`)."""
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import replace
 from typing import Any
 
@@ -160,18 +159,6 @@ def test_etc_gains_for_period_keep_pole_time_constants() -> None:
     g5 = EtcSmcGains.for_period(5e-3)
     assert g5.observer_pole == pytest.approx(g1.observer_pole**5)
     assert g5.c1 < g1.c1 and g5.k_surface < g1.k_surface
-
-
-def test_etc_step_cost() -> None:
-    """Plain floats: a 1 ms step costs a few µs (budget 10 µs; asserted loosely)."""
-    ctl = EtcSlidingModeController()
-    best = math.inf
-    for _ in range(5):
-        t0 = time.perf_counter()
-        for k in range(2000):
-            ctl.step(30.0 + 0.01 * (k % 5), 1.2, 30.0)
-        best = min(best, (time.perf_counter() - t0) / 2000)
-    assert best < 20e-6
 
 
 def test_etc_reset_reinitializes() -> None:

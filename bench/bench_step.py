@@ -47,8 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'law':<16} {'us per step':>12} {'budget':>8}")
     for name, step in cases.items():
         us = _best_us(step, args.calls, args.repeat)
-        budget = BUDGET_US.get(name)
-        verdict = "" if budget is None else ("met" if us <= budget else "NOT met")
+        budget = BUDGET_US[name]
+        verdict = "met" if us <= budget else "NOT met"
         print(f"{name:<16} {us:>12.2f} {budget:>8.1f} {verdict}")
     return 0
 

@@ -62,6 +62,8 @@ LOOP_CONTROLLERS: Final = {
     "pta": ("smc", "pid", "none"),
     "traction": ("smc", "dofsac", "optimal-dofsac", "none"),
 }
+DEFAULT_PERIOD_S: Final = {"etc": 1e-3, "pta": 0.01, "traction": 0.01}
+"""Each loop's control period (s) when :func:`make_ecu_node` is given none."""
 RAD_TO_DEG: Final = 180.0 / math.pi
 FRAME_BITS: Final = 125
 """Typical stuffed length of an 8-byte classic frame with intermission (111–135 bits)."""
@@ -565,7 +567,7 @@ def make_ecu_node(loop: str, controller: str = "smc", *, network: Network | None
     if loop not in LOOP_CONTROLLERS:
         raise UserError(f"ecu: unknown loop {loop!r} (one of {', '.join(LOOP_CONTROLLERS)})")
     if loop == "etc":
-        period = period_s or 1e-3
+        period = period_s or DEFAULT_PERIOD_S["etc"]
         nominal_e, rest = override(EtcNominal(), rest)
         smc_e, rest = _apply(EtcSmcGains.for_period(period), rest)
         pid_e, rest = _apply(EtcPidGains.for_period(period), rest)
@@ -573,14 +575,14 @@ def make_ecu_node(loop: str, controller: str = "smc", *, network: Network | None
         return EtcEcuNode(network, controller, period_s=period, nominal=nominal_e,
                           smc_gains=smc_e, pid_gains=pid_e, **kwargs)
     if loop == "pta":
-        period = period_s or 0.01
+        period = period_s or DEFAULT_PERIOD_S["pta"]
         nominal_p, rest = override(PtaNominal(), rest)
         smc_p, rest = _apply(PtaSmcGains(), rest)
         pid_p, rest = _apply(PtaPidGains(), rest)
         _check_rest(loop, rest, [PtaNominal(), PtaSmcGains(), PtaPidGains()])
         return PtaEcuNode(network, controller, period_s=period, nominal=nominal_p,
                           smc_gains=smc_p, pid_gains=pid_p, **kwargs)
-    period = period_s or 0.01
+    period = period_s or DEFAULT_PERIOD_S["traction"]
     nominal_t, rest = override(TractionNominal(), rest)
     smc_t, rest = _apply(TractionSmcGains(), rest)
     dofsac_t, rest = _apply(DofsacGains(), rest)

@@ -38,8 +38,6 @@ from hil_tests.logdata import LogData
 
 ECU_PERIOD_PARAM = "ecu_period_s"
 ECU_PHASE_PARAM = "ecu_phase_s"
-ECU_DEFAULT_PERIOD_S = {"etc": 1e-3, "pta": 0.01, "traction": 0.01}
-"""Each loop's ECU control period when ``ecu_period_s`` does not set it (as :func:`ecu.node.make_ecu_node`)."""
 TIMEOUT_CYCLES = 3
 """A command or sensor message is invalid 3 cycle times after its last good frame."""
 REALTIME_VIOLATION_PCT = 5.0
@@ -134,9 +132,11 @@ def route_params(loop: str, params: Mapping[str, float], *, scenario_names: Iter
                         f"{', '.join(valid)} (prefix plant. or ecu. to set one side only)")
     if vehicle:
         plant, scenario = _apply_vehicle(loop, vehicle, plant, scenario, own)
-    if phase is not None and not (0.0 <= phase < (period or ECU_DEFAULT_PERIOD_S[loop])):
+    from ecu.node import DEFAULT_PERIOD_S
+
+    if phase is not None and not (0.0 <= phase < (period or DEFAULT_PERIOD_S[loop])):
         raise UserError(f"{loop} scenario: --param {ECU_PHASE_PARAM}={phase:g} must be at least 0 and shorter "
-                        f"than the ECU's period ({period or ECU_DEFAULT_PERIOD_S[loop]:g} s)")
+                        f"than the ECU's period ({period or DEFAULT_PERIOD_S[loop]:g} s)")
     return LoopParams(plant, ecu, period, scenario, phase)
 
 
@@ -312,6 +312,14 @@ def dut_optional(config: RunConfig) -> set[str]:
     return {m for lp in LOOPS.values() for m in (lp.ecu_tester if config.dut == "ecu" else lp.plant_tester)}
 
 
+def nearest_truth(truth_t: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each estimate time ``t``, the index of the truth frame nearest in time (``truth_t`` sorted,
+    at least 2 frames) and whether it lies within :func:`pairing_gap`."""
+    j = np.clip(np.searchsorted(truth_t, t), 1, truth_t.size - 1)
+    j = np.where(np.abs(truth_t[j - 1] - t) <= np.abs(truth_t[j] - t), j - 1, j)
+    return j, np.abs(truth_t[j] - t) <= pairing_gap(truth_t)
+
+
 def pairing_gap(truth_t: np.ndarray) -> float:
     """How far in time an estimate frame may be from the truth frame it is judged against: half the
     truth frames' median period and 1 ms of jitter (an ECU may send its estimates at any phase of the
@@ -321,26 +329,22 @@ def pairing_gap(truth_t: np.ndarray) -> float:
 
 
 def estimator_error(log: LogData, estimate: tuple[str, str], truth: tuple[str, str],
-                    after: float = 0.05, scale: float | None = None,
-                    max_gap: float | None = None) -> tuple[float, float]:
+                    after: float = 0.05, scale: float | None = None) -> tuple[float, float]:
     """RMS of ``estimate - truth`` and that RMS over ``scale``.
 
     Each estimate frame is paired with the truth frame nearest in time (both
     come every 10 ms, at whatever phase the ECU sends its estimates); pairs
-    further apart than ``max_gap`` (default :func:`pairing_gap`: half the truth
-    period and a millisecond, so every estimate has a partner whatever the ECU's
-    phase, and only a truth frame lost from the log leaves one out) are left
-    out. ``scale`` defaults to the RMS of the truth itself (a relative error).
+    further apart than :func:`pairing_gap` (half the truth period and a
+    millisecond, so every estimate has a partner whatever the ECU's phase, and
+    only a truth frame lost from the log leaves one out) are left out.
+    ``scale`` defaults to the RMS of the truth itself (a relative error).
     """
     est, tru = log[estimate[0]], log[truth[0]]
     if est.t.size == 0 or tru.t.size < 2:
         return math.nan, math.nan
-    gap = pairing_gap(tru.t) if max_gap is None else max_gap
     sel = est.t >= after
     t = est.t[sel]
-    j = np.clip(np.searchsorted(tru.t, t), 1, tru.t.size - 1)
-    j = np.where(np.abs(tru.t[j - 1] - t) <= np.abs(tru.t[j] - t), j - 1, j)
-    ok = np.abs(tru.t[j] - t) <= gap
+    j, ok = nearest_truth(tru.t, t)
     truth_at = tru[truth[1]][j][ok]
     err = est[estimate[1]][sel][ok] - truth_at
     if err.size == 0:

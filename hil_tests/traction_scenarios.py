@@ -48,7 +48,7 @@ import numpy as np
 from canhil.errors import UserError
 from canhil.node import Node
 from canhil.runner.scenario import RunConfig, RunResult, Scenario, Verdict, register
-from hil_tests.common import bus_verdicts, controller_of, log_of, no_worse_than, pairing_gap, route_params
+from hil_tests.common import bus_verdicts, controller_of, log_of, nearest_truth, no_worse_than, route_params
 from hil_tests.logdata import LogData
 from hil_tests.plots import traction_plot
 from hil_tests.tester import Tester
@@ -444,10 +444,9 @@ def force_estimate_error(log: LogData, after: float = LAUNCH_S,
     est, truth = log["ECU_Estimates"], log["Plant_Truth"]
     if est.t.size == 0 or truth.t.size < 2:
         return math.nan, math.nan
-    j = np.clip(np.searchsorted(truth.t, est.t), 1, truth.t.size - 1)
-    j = np.where(np.abs(truth.t[j - 1] - est.t) <= np.abs(truth.t[j] - est.t), j - 1, j)
+    j, near = nearest_truth(truth.t, est.t)
     index = np.flatnonzero(np.diff(truth["Surface"]) != 0) + 1
-    keep = (est.t >= after) & (np.abs(truth.t[j] - est.t) <= pairing_gap(truth.t))
+    keep = (est.t >= after) & near
     latest = np.maximum(est.t, truth.t[j])
     for k in index:
         c = truth.t[k]

@@ -196,9 +196,16 @@ class EtcSmcGains:
     stiction_share: float = 0.5
     """Share of the nominal Coulomb level asked for at once against a plate at rest outside the
     hold band (the least friction a throttle body has: new, warm; the escape adds the rest)."""
-    breakaway_decay: float = 0.9
+    breakaway_decay: float = 0.5
     """Per period factor on β's escape part once the plate moves (a decay, not a reset: a noise
-    blip of the speed estimate does not undo the escape)."""
+    blip of the plate's measured move does not undo the escape). The escape has grown past the static
+    friction by then; what is left of it once the plate slips is surplus energy that carries the plate
+    past a 0.2 deg target into a stick on the other side, and a new escape the other way (a stick-slip
+    limit cycle: motor-current ripple at the held angle over 0.3 A). ``etc_stiction`` on the default
+    vehicle, noise seeds 10-59 x ECU phases 0.05-0.95 ms (500 runs): 0.9 passed 481 (8 ripple failures),
+    0.5 passes 488 (3); at seeds 0-9 x the same phases 0.9 passed 97 of 100, 0.5 100, 0.3 93. Over the
+    box (50 instances, seeds 0-3) 0.9 and 0.5 both pass 157 of 200, 0.3 160, 0.0 161: the box cannot tell
+    them apart. Not a cure: about 2 % of default-vehicle runs still fail (settle time, mostly)."""
     current_pole: float = 0.6
     """Closed-loop pole of the discrete current layer (0: deadbeat s_z,k+1 = 0)."""
     observer_pole: float = 0.9

@@ -205,7 +205,7 @@ class EtcSmcGains:
     vehicle, noise seeds 10-59 x ECU phases 0.05-0.95 ms (500 runs): 0.9 passed 481 (8 ripple failures),
     0.5 passes 488 (3); at seeds 0-9 x the same phases 0.9 passed 97 of 100, 0.5 100, 0.3 93. Over the
     box (50 instances, seeds 0-3) 0.9 and 0.5 both pass 157 of 200, 0.3 160, 0.0 161: the box cannot tell
-    them apart. Not a cure: about 2 % of default-vehicle runs still fail (settle time, mostly)."""
+    them apart. Not a cure: the small-step law still fails some default-vehicle runs (docs/ecu.md)."""
     current_pole: float = 0.6
     """Closed-loop pole of the discrete current layer (0: deadbeat s_z,k+1 = 0)."""
     observer_pole: float = 0.9
@@ -385,6 +385,29 @@ class _Reference:
         return setpoint + rate * (since - 1) * period, rate
 
 
+def _stand_in(m: _PlateModel, predicted_current: float, position_deg: float, current_a: float,
+              delay_s: float | None, samples: int) -> tuple[float, float, float | None]:
+    """The inputs of a period whose sensor frame was not the one after the last period's.
+
+    The plant samples every period and each ``ETC_Sensor`` frame carries one sample; a frame
+    delayed behind other frames (arbitration: the 10 ms frames, the ECU's own command) arrives
+    after the ECU's task ran, which then sees the last period's sample again, and the next
+    period sees two new ones. The observer (28)–(34) advances one period per call, so a sample
+    seen twice would tell it the plate stood still for a period (and the next a double move),
+    and a lost sample would shift its time base. ``samples == 0``: the current is the one
+    predicted for this sample and the sample's age is one period less (the angle is the
+    observer's prediction, :meth:`_PlateModel.observe` with ``measured=False``). ``samples >= 2``:
+    the observer first advances over the samples it did not see, on their predictions.
+    """
+    if samples == 0:
+        if delay_s is not None:
+            delay_s = max(delay_s - m.period_s, 0.0)
+        return position_deg, predicted_current, delay_s
+    for _ in range(samples - 1):
+        m.observe(0.0, predicted_current, False)
+    return position_deg, current_a, delay_s
+
+
 class _PlateModel:
     """What both controllers share: the nominal model (63) and the speed observer."""
 
@@ -416,9 +439,15 @@ class _PlateModel:
         self.disturbance = 0.0
         self.current = 0.0
         self.voltage = 0.0
+        self.voltage_before = 0.0
 
-    def observe(self, position: float, current: float) -> float:
-        """Speed estimate at the new sample (plate rad/s) from the observer (28)–(34)."""
+    def observe(self, position: float, current: float, measured: bool = True) -> float:
+        """Speed estimate at the new sample (plate rad/s) from the observer (28)–(34).
+
+        ``measured=False``: no new sample came for this period (the frame was late, or lost); the
+        observer's own prediction stands in for it (a zero innovation, ``position`` is not used) and
+        :attr:`position` is that prediction afterwards.
+        """
         obs = self.observer
         if not self.started:
             obs.reset(position)
@@ -446,6 +475,8 @@ class _PlateModel:
             ref = v if (v > 0.05 or v < -0.05) else static
             accel_in = drive - (coulomb if ref > 0.0 else -coulomb)
         obs.propagate(accel_in)
+        if not measured:
+            position = obs.y_hat
         speed = obs.correct(position)
         self.position, self.current, self.speed = position, current, speed
         self.disturbance = obs.disturbance
@@ -454,6 +485,7 @@ class _PlateModel:
     def reset(self) -> None:
         self.started = False
         self.voltage = 0.0
+        self.voltage_before = 0.0
         self.speed = 0.0
         self.disturbance = 0.0
 
@@ -575,15 +607,28 @@ class EtcSlidingModeController:
         return ref.ramp_rate != 0.0 and not -self.escape_window < ef < self.escape_window
 
     def _set_delay(self, delay_s: float) -> None:
+        """The delay d from the sample to the new voltage acting, and the current's decays across it.
+
+        d < T: the last voltage acts over [0, d] after the sample (``decay_delay`` = e^(a33·d)) and the
+        new one until the next sample (``decay_rest`` = e^(a33·(T − d))). T <= d < 2T (the ECU runs
+        before this period's frame has come, on the last one, or that frame waited behind others):
+        the voltage before the last acts over [0, d − T] (``decay_delay`` = e^(a33·(d − T))), the last
+        one over the rest, the next sample is taken under it (``decay_rest`` = e^(a33·(2T − d))), and
+        the new voltage acts only after that sample.
+        """
         period = self.timing.period_s
-        delay_s = min(max(delay_s, 0.0), 0.95 * period)
+        delay_s = min(max(delay_s, 0.0), 1.95 * period)
         cached = self._delay_cache.get(delay_s)
         if cached is None:
-            cached = (math.exp(self.model.a33 * delay_s),
-                      math.exp(self.model.a33 * (period - delay_s)))
+            a33 = self.model.a33
+            if delay_s < period:
+                cached = (math.exp(a33 * delay_s), math.exp(a33 * (period - delay_s)))
+            else:
+                cached = (math.exp(a33 * (delay_s - period)), math.exp(a33 * (2.0 * period - delay_s)))
             if len(self._delay_cache) < 256:
                 self._delay_cache[delay_s] = cached
         self.delay = delay_s
+        self.two_voltages = delay_s >= period
         self.decay_delay, self.decay_rest = cached
 
     @property
@@ -635,21 +680,29 @@ class EtcSlidingModeController:
         self.reference.reset()
 
     def step(self, position_deg: float, current_a: float, setpoint_deg: float,
-             delay_s: float | None = None) -> float:
+             delay_s: float | None = None, samples: int = 1) -> float:
         """One period: measured angle (deg), current (A), setpoint (deg) → voltage (V).
 
         ``delay_s`` overrides the timing's delay for this period (the node
-        knows the age of the sample it uses).
+        knows the age of the sample it uses). ``samples``: how many sensor samples were taken
+        since the last period (the frame counter's step): 1 as a rule; 0 when this period's frame
+        came late and the sample is the last period's again (the model's prediction of the sample
+        is used, see :func:`_stand_in`); 2 or more when frames were lost or one came early.
         """
+        m = self.model
+        if samples != 1 and m.started:
+            position_deg, current_a, delay_s = _stand_in(m, self.predicted_current, position_deg,
+                                                         current_a, delay_s, samples)
         if delay_s is not None:
             key = round(delay_s * 1e5)  # 10 µs resolution: the exponentials are cached
             if key != self._delay_key:
                 self._delay_key = key
                 self._set_delay(key * 1e-5)
-        m = self.model
         x = position_deg * DEG
         started = m.started
-        v = m.observe(x, current_a)
+        v = m.observe(x, current_a, samples != 0 or not started)
+        if samples == 0 and started:
+            x = m.position
         if self.position_gain != 1.0 and started:
             x -= (1.0 - self.position_gain) * m.observer.e_y
         x_law = x  # the angle the law uses; in the stiction region it leans on the observer's prediction
@@ -669,7 +722,15 @@ class EtcSlidingModeController:
         r = m.resistance
         back_emf = m.back_emf * v
         steady_old = (m.voltage - back_emf) / r
-        z_d = steady_old + (current_a - steady_old) * self.decay_delay
+        two_voltages = self.two_voltages
+        if two_voltages:
+            # d >= T: the voltage before the last acts first, for d − T, then the last for T
+            steady_before = (m.voltage_before - back_emf) / r
+            z_mid = steady_before + (current_a - steady_before) * self.decay_delay
+            z_d = steady_old + (z_mid - steady_old) * m.decay
+        else:
+            z_mid = current_a
+            z_d = steady_old + (current_a - steady_old) * self.decay_delay
         x0 = m.x0
         xp = x_law + v * d
         if v > 0.05 or v < -0.05:
@@ -856,7 +917,11 @@ class EtcSlidingModeController:
         elif u < -supply:
             u = -supply
         steady_new = (u - back_emf_p) / r
-        self.predicted_current = steady_new + (z_d - steady_new) * self.decay_rest
+        if two_voltages:  # the next sample comes before u acts
+            self.predicted_current = steady_old + (z_mid - steady_old) * self.decay_rest
+        else:
+            self.predicted_current = steady_new + (z_d - steady_new) * self.decay_rest
+        m.voltage_before = m.voltage
         m.voltage = u
         return u
 
@@ -915,11 +980,19 @@ class EtcPidController:
         self.current_demand = 0.0
 
     def step(self, position_deg: float, current_a: float, setpoint_deg: float,
-             delay_s: float | None = None) -> float:
-        """One period: measured angle (deg), current (A), setpoint (deg) → voltage (V)."""
+             delay_s: float | None = None, samples: int = 1) -> float:
+        """One period: measured angle (deg), current (A), setpoint (deg) → voltage (V).
+
+        ``samples`` as for :meth:`EtcSlidingModeController.step` (the same sample handling).
+        """
         m = self.model
+        if samples != 1 and m.started:
+            position_deg, current_a, delay_s = _stand_in(m, m.current, position_deg, current_a,
+                                                         delay_s, samples)
         x = position_deg * DEG
-        v = m.observe(x, current_a)
+        v = m.observe(x, current_a, samples != 0 or not m.started)
+        if samples == 0 and m.started:
+            x = m.position
         ref, ref_rate = self.reference.update(setpoint_deg * DEG)
         if ref < m.x_low:
             ref, ref_rate = m.x_low, 0.0
@@ -941,5 +1014,6 @@ class EtcPidController:
             u = supply
         elif u < -supply:
             u = -supply
+        m.voltage_before = m.voltage
         m.voltage = u
         return u

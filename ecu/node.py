@@ -285,6 +285,24 @@ class EcuNode(Node):
         return frame
 
 
+def samples_since(slot: int | None, counter: int) -> tuple[int, int]:
+    """Sensor samples a control period brings, from the E2E counter of the newest good frame.
+
+    ``slot`` is the counter of the sample the controller's observer stands at (``None``: none
+    yet). Returns ``(samples, new slot)``: ``counter - slot`` (mod 16) new samples, as a rule 1;
+    0 when the newest frame is the slot's own (its successor came late, behind other frames):
+    the controller then stands in its prediction for the next sample, so the slot moves on by
+    one, and the late frame, when it comes, is not counted twice. A counter behind the slot (a
+    frame stood in for came after all) is also 0.
+    """
+    if slot is None:
+        return 1, counter
+    delta = (counter - slot) & 15
+    if delta == 0 or delta > 8:
+        return 0, (slot + 1) & 15
+    return delta, counter
+
+
 class EtcEcuNode(EcuNode):
     """Electronic throttle loop: ``ETC_Sensor`` + ``Driver_Cmd`` → ``ETC_Cmd`` every period.
 
@@ -338,6 +356,12 @@ class EtcEcuNode(EcuNode):
         self.position_deg = math.nan
         self._two_frames = 2.0 * self.frame_s
         self._late_ns = self.period_ns + self.period_ns // 2
+        # the controller is told how many sensor samples each period brings (the frame counter's
+        # step): where the sensor frame's cycle is the control period, or longer (a new sample every
+        # few periods); a slower controller than the sensor takes the newest sample as its one
+        cycle = self.sensor.codec.cycle_time_ns
+        self._count_samples = cycle is not None and cycle >= self.period_ns > 0
+        self._sample_counter: int | None = None
 
     def _run(self, t_ns: int) -> None:
         """The 1 ms hot path, inlined: closed loop, fresh and plausible inputs; else the
@@ -373,7 +397,12 @@ class EtcEcuNode(EcuNode):
                     setpoint = driver.values["ThrottleSetpoint"] if driver_ok else default
                     self.setpoint_deg = setpoint  # type: ignore[assignment]
                     delay = (t_ns - last) * 1e-9 + self._two_frames
-                    u = ctl.step(position, values["MotorCurrent"], setpoint, delay)  # type: ignore[arg-type]
+                    samples = 1
+                    counter = sensor.last_counter
+                    if self._count_samples and counter is not None:
+                        samples, self._sample_counter = samples_since(self._sample_counter, counter)
+                    u = ctl.step(position, values["MotorCurrent"], setpoint, delay,  # type: ignore[arg-type]
+                                 samples)
                     self.control_output = u
                     command = self._command
                     command["MotorVoltage"] = u
@@ -397,6 +426,7 @@ class EtcEcuNode(EcuNode):
         return False
 
     def reset_controller(self) -> None:
+        self._sample_counter = None
         if self.controller is not None:
             self.controller.reset()
 
@@ -413,7 +443,11 @@ class EtcEcuNode(EcuNode):
             u = 0.0
         else:
             age = (t_ns - (sensor.last_good_ns or t_ns)) * 1e-9 + self.frame_s
-            u = ctl.step(self.position_deg, values["MotorCurrent"], setpoint, age + self.frame_s)
+            samples = 1
+            counter = sensor.last_counter
+            if self._count_samples and counter is not None:
+                samples, self._sample_counter = samples_since(self._sample_counter, counter)
+            u = ctl.step(self.position_deg, values["MotorCurrent"], setpoint, age + self.frame_s, samples)
         self.control_output = u
         command = self._command
         command["MotorVoltage"] = u

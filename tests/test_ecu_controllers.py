@@ -3,6 +3,7 @@ from the paper's equations; not :mod:`plant_emulator`)."""
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 from typing import Any
@@ -96,6 +97,75 @@ def test_etc_smc_robust_to_friction(friction: float) -> None:
     metrics, _ = etc_steps(EtcSlidingModeController(), physics=physics)
     assert max(m.settle_s for m in metrics) <= 0.120
     assert max(m.steady_error_deg for m in metrics) <= 0.1
+
+
+def _late_frames(controller: EtcSlidingModeController | EtcPidController, mode: str,
+                 every: int = 5) -> float:
+    """Plate-speed estimate error (RMS over RMS speed) of the etc_steps staircase when every
+    ``every``-th sensor frame comes too late for its period: the period sees the last sample again
+    (1.5 ms old), the next one the new sample. ``mode``: ``"none"`` (no late frames), ``"counted"``
+    (the node's count: ``samples=0`` for the repeated sample), ``"naive"`` (passed as new)."""
+    state: dict[str, Any] = {"k": 0, "last": None}
+
+    def step(pos: float, cur: float, ref: float) -> float:
+        k = state["k"]
+        state["k"] = k + 1
+        last, state["last"] = state["last"], (pos, cur)
+        if mode != "none" and last is not None and k % every == 0:
+            state["last"] = last
+            return controller.step(last[0], last[1], ref, 1.5e-3, 0 if mode == "counted" else 1)
+        return controller.step(pos, cur, ref, 0.5e-3)
+
+    run = run_etc(step, staircase(STEP_TIMES, STEP_VALUES), 0.95, sensors=replace(PLANT_NOISE),
+                  speed_estimate=lambda: controller.speed_estimate)
+    return float(np.sqrt(np.mean((run.speed_est - run.speed_true) ** 2) / np.mean(run.speed_true ** 2)))
+
+
+@pytest.mark.parametrize("controller", [EtcSlidingModeController, EtcPidController])
+def test_etc_a_late_sensor_frame_is_not_a_plate_standing_still(controller: type) -> None:
+    """A frame delayed behind others leaves the ECU's period with the last sample again. Taken as
+    new, it tells the speed observer (28)-(34) that the plate stood still for a period (and the next
+    sample that it moved twice as far): with one frame in five late, the SMC's speed-estimate error
+    doubles (0.05 -> 0.10 of the RMS speed). Counted (``samples=0``, the observer's prediction
+    stands in) it is what it is without late frames."""
+    clean = _late_frames(controller(), "none")
+    counted = _late_frames(controller(), "counted")
+    naive = _late_frames(controller(), "naive")
+    assert counted < 1.1 * clean, (clean, counted, naive)
+    assert naive > 1.25 * clean, (clean, counted, naive)
+
+
+def _current_prediction_error(delay_s: float, period_s: float = 1e-3, n: int = 300) -> float:
+    """Largest error of the SMC's predicted current for the next sample (A), against the exact
+    current of the nominal armature (plate held still at 30 deg, 0.2 deg setpoint steps), when
+    each voltage acts ``delay_s`` after the sample it was computed from."""
+    ctl = EtcSlidingModeController()
+    r, a33 = ctl.model.resistance, ctl.model.a33
+    schedule = [(-1.0, 0.0)]  # (from, volts)
+    current, worst = 0.0, 0.0
+    for k in range(n):
+        t = k * period_s
+        u = ctl.step(30.0, current, 30.0 + 0.2 * ((k // 40) % 2), delay_s)
+        schedule.append((t + delay_s, u))
+        predicted = ctl.predicted_current
+        edges = sorted({t, t + period_s, *(s for s, _ in schedule if t < s < t + period_s)})
+        for a, b in itertools.pairwise(edges):
+            volts = [v for s, v in schedule if s <= a][-1]
+            current = volts / r + (current - volts / r) * math.exp(a33 * (b - a))
+        if k > 10:
+            worst = max(worst, abs(predicted - current))
+    return worst
+
+
+@pytest.mark.parametrize("delay_s", [1.3e-3, 1.6e-3])
+def test_etc_current_prediction_beyond_one_period(delay_s: float) -> None:
+    """An ECU that runs before its period's sensor frame has come uses the last one: the delay from
+    the sample to the new voltage acting is then more than a period, and two voltages act across
+    it (the one before last, then the last). The second layer (67) predicts the current over that
+    delay as well as over one within the period (before: one voltage over the whole delay, clamped
+    at 0.95 T: 0.67 A and 1.5 A of error at 1.3 and 1.6 ms against 0.2 A at 0.5 ms)."""
+    within = _current_prediction_error(0.5e-3)
+    assert _current_prediction_error(delay_s) <= 1.25 * within, within
 
 
 def test_etc_small_steps_break_stiction() -> None:

@@ -385,27 +385,23 @@ class _Reference:
         return setpoint + rate * (since - 1) * period, rate
 
 
-def _stand_in(m: _PlateModel, predicted_current: float, position_deg: float, current_a: float,
-              delay_s: float | None, samples: int) -> tuple[float, float, float | None]:
-    """The inputs of a period whose sensor frame was not the one after the last period's.
+def _advance_unseen(m: _PlateModel, current_a: float, samples: int) -> float:
+    """Before a period's sample: the observer advances over the ``samples - 1`` samples the ECU did not
+    see, on its own predictions (:meth:`_PlateModel.observe` with ``measured=False``); returns the
+    speed estimate (``samples == 0``: the last one, the observer stays at the sample it has seen).
 
-    The plant samples every period and each ``ETC_Sensor`` frame carries one sample; a frame
+    The plant samples every period and each ``ETC_Sensor`` frame carries one sample. A frame
     delayed behind other frames (arbitration: the 10 ms frames, the ECU's own command) arrives
-    after the ECU's task ran, which then sees the last period's sample again, and the next
-    period sees two new ones. The observer (28)–(34) advances one period per call, so a sample
-    seen twice would tell it the plate stood still for a period (and the next a double move),
-    and a lost sample would shift its time base. ``samples == 0``: the current is the one
-    predicted for this sample and the sample's age is one period less (the angle is the
-    observer's prediction, :meth:`_PlateModel.observe` with ``measured=False``). ``samples >= 2``:
-    the observer first advances over the samples it did not see, on their predictions.
+    after the ECU's task ran: that period sees the last period's sample again (``samples == 0``)
+    and the next one two new ones (``samples == 2``). The observer (28)–(34) advances one sample
+    per call, so a sample taken twice would tell it the plate stood still for a period (and the
+    next one that it moved twice as far), and a sample lost would shift its time base. For a
+    repeated sample the law predicts across its age (more than a period: two voltages,
+    :meth:`EtcSlidingModeController._set_delay`) from the observer's estimate at that sample.
     """
-    if samples == 0:
-        if delay_s is not None:
-            delay_s = max(delay_s - m.period_s, 0.0)
-        return position_deg, predicted_current, delay_s
     for _ in range(samples - 1):
-        m.observe(0.0, predicted_current, False)
-    return position_deg, current_a, delay_s
+        m.observe(0.0, current_a, False)
+    return m.speed
 
 
 class _PlateModel:
@@ -685,14 +681,11 @@ class EtcSlidingModeController:
 
         ``delay_s`` overrides the timing's delay for this period (the node
         knows the age of the sample it uses). ``samples``: how many sensor samples were taken
-        since the last period (the frame counter's step): 1 as a rule; 0 when this period's frame
-        came late and the sample is the last period's again (the model's prediction of the sample
-        is used, see :func:`_stand_in`); 2 or more when frames were lost or one came early.
+        since the sample of the last period (the frame counter's step): 1 as a rule; 0 when this
+        period's frame came late and the sample is the last period's again; 2 or more after that,
+        or when frames were lost (:func:`_advance_unseen`).
         """
         m = self.model
-        if samples != 1 and m.started:
-            position_deg, current_a, delay_s = _stand_in(m, self.predicted_current, position_deg,
-                                                         current_a, delay_s, samples)
         if delay_s is not None:
             key = round(delay_s * 1e5)  # 10 µs resolution: the exponentials are cached
             if key != self._delay_key:
@@ -700,16 +693,19 @@ class EtcSlidingModeController:
                 self._set_delay(key * 1e-5)
         x = position_deg * DEG
         started = m.started
-        v = m.observe(x, current_a, samples != 0 or not started)
-        if samples == 0 and started:
-            x = m.position
+        if samples == 1 or not started:
+            v = m.observe(x, current_a)
+        else:
+            v = _advance_unseen(m, self.predicted_current, samples)
+            if samples > 1:
+                v = m.observe(x, current_a)
         if self.position_gain != 1.0 and started:
             x -= (1.0 - self.position_gain) * m.observer.e_y
         x_law = x  # the angle the law uses; in the stiction region it leans on the observer's prediction
         if self._near and started:
             x_law = x - (1.0 - self.position_gain_near) * m.observer.e_y
         d = self.delay
-        if started:  # (17) on the current equation: measured minus predicted
+        if started and samples == 1:  # (17) on the current equation: measured minus predicted
             predicted = self.predicted_current
             if (-OPEN_BRIDGE_A < current_a < OPEN_BRIDGE_A
                     and not -OPEN_BRIDGE_PREDICTED_A < predicted < OPEN_BRIDGE_PREDICTED_A):
@@ -986,13 +982,13 @@ class EtcPidController:
         ``samples`` as for :meth:`EtcSlidingModeController.step` (the same sample handling).
         """
         m = self.model
-        if samples != 1 and m.started:
-            position_deg, current_a, delay_s = _stand_in(m, m.current, position_deg, current_a,
-                                                         delay_s, samples)
         x = position_deg * DEG
-        v = m.observe(x, current_a, samples != 0 or not m.started)
-        if samples == 0 and m.started:
-            x = m.position
+        if samples == 1 or not m.started:
+            v = m.observe(x, current_a)
+        else:
+            v = _advance_unseen(m, m.current, samples)
+            if samples > 1:
+                v = m.observe(x, current_a)
         ref, ref_rate = self.reference.update(setpoint_deg * DEG)
         if ref < m.x_low:
             ref, ref_rate = m.x_low, 0.0

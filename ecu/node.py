@@ -288,19 +288,14 @@ class EcuNode(Node):
 def samples_since(slot: int | None, counter: int) -> tuple[int, int]:
     """Sensor samples a control period brings, from the E2E counter of the newest good frame.
 
-    ``slot`` is the counter of the sample the controller's observer stands at (``None``: none
-    yet). Returns ``(samples, new slot)``: ``counter - slot`` (mod 16) new samples, as a rule 1;
-    0 when the newest frame is the slot's own (its successor came late, behind other frames):
-    the controller then stands in its prediction for the next sample, so the slot moves on by
-    one, and the late frame, when it comes, is not counted twice. A counter behind the slot (a
-    frame stood in for came after all) is also 0.
+    ``slot`` is the counter of the sample the controller used last (``None``: none yet). Returns
+    ``(samples, new slot)``: ``counter - slot`` (mod 16) new samples, as a rule 1; 0 when the newest
+    frame is still the slot's own (the next one came late, behind other frames); 2 or more after
+    that or when frames were lost.
     """
     if slot is None:
         return 1, counter
-    delta = (counter - slot) & 15
-    if delta == 0 or delta > 8:
-        return 0, (slot + 1) & 15
-    return delta, counter
+    return (counter - slot) & 15, counter
 
 
 class EtcEcuNode(EcuNode):

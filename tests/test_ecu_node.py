@@ -57,21 +57,14 @@ def etc_loop(network: Network, faults: FaultPlan | None = None, setpoint: float 
 
 def test_samples_since_counts_each_sensor_sample_once() -> None:
     """The E2E counter of the newest good ``ETC_Sensor`` frame, period by period: 1 new sample as a
-    rule; a late frame (the last period's sample again) is 0, and the controller's stand-in for it
-    takes its slot, so the late frame arriving with the next one is not counted twice; lost frames
-    count (the observer advances over them); the counter wraps at 16."""
+    rule; a late frame leaves the period with the last sample again (0) and the next with two; lost
+    frames count (the observer advances over them); the counter wraps at 16."""
     assert samples_since(None, 5) == (1, 5)
     assert samples_since(5, 6) == (1, 6)
     assert samples_since(15, 0) == (1, 0)
-    # frame 7 is late: the period sees 6 again, stands in for 7; then 8 (7 came too) is one more
-    slot = 6
-    samples, slot = samples_since(slot, 6)
-    assert (samples, slot) == (0, 7)
-    assert samples_since(slot, 8) == (1, 8)
-    # two periods late: 7 arrives alone after the stand-in for it, then the stand-in for 8
-    assert samples_since(7, 7) == (0, 8)
-    # a counter behind the slot (a frame stood in for came after all) is no new sample
-    assert samples_since(9, 8) == (0, 10)
+    # frame 7 is late: the period sees 6 again, the next one 8 (7 came in between)
+    assert samples_since(6, 6) == (0, 6)
+    assert samples_since(6, 8) == (2, 8)
     # frames lost: 3 samples in one period
     assert samples_since(14, 1) == (3, 1)
 

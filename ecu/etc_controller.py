@@ -440,9 +440,9 @@ class _PlateModel:
     def observe(self, position: float, current: float, measured: bool = True) -> float:
         """Speed estimate at the new sample (plate rad/s) from the observer (28)–(34).
 
-        ``measured=False``: no new sample came for this period (the frame was late, or lost); the
-        observer's own prediction stands in for it (a zero innovation, ``position`` is not used) and
-        :attr:`position` is that prediction afterwards.
+        ``measured=False``: a sample the ECU did not see (its frame was lost, or came together with
+        the next one); the observer's own prediction stands in for it (a zero innovation,
+        ``position`` is not used) and :attr:`position` is that prediction afterwards.
         """
         obs = self.observer
         if not self.started:

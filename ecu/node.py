@@ -352,10 +352,11 @@ class EtcEcuNode(EcuNode):
         self._two_frames = 2.0 * self.frame_s
         self._late_ns = self.period_ns + self.period_ns // 2
         # the controller is told how many sensor samples each period brings (the frame counter's
-        # step): where the sensor frame's cycle is the control period, or longer (a new sample every
-        # few periods); a slower controller than the sensor takes the newest sample as its one
+        # step) where the sensor frame's cycle is the control period: its observer advances one
+        # sample per call. Another period (a sweep's 0.5 or 2 ms ECU) keeps one call per period, on
+        # the newest sample
         cycle = self.sensor.codec.cycle_time_ns
-        self._count_samples = cycle is not None and cycle >= self.period_ns > 0
+        self._count_samples = cycle is not None and cycle == self.period_ns
         self._sample_counter: int | None = None
 
     def _run(self, t_ns: int) -> None:

@@ -8,7 +8,9 @@ decisions, through :func:`record_realtime` (JUnit XML properties, since they are
 ``user_properties``), and the terminal report ends with a line such as
 ``real time: 5 passed (3 at x1, 2 in slow motion), 0 failed, 1 skipped; 1
 needed a slower retry; 0 reruns`` followed by one line per test (reruns: those of a
-rerun plugin such as pytest-rerunfailures, if the user runs one; the project installs none).
+rerun plugin such as pytest-rerunfailures, if the user runs one, the project installs none, plus
+the reruns a test made itself and recorded, e.g. a good device under test run once more after a
+failed verdict, ``tests/dut_support.py``).
 """
 
 from __future__ import annotations
@@ -32,12 +34,15 @@ RecordRealtime = Callable[..., None]
 
 @pytest.fixture
 def record_realtime(record_property: Callable[[str, object], None]) -> RecordRealtime:
-    """``record_realtime(time_scale, runs=1, held=True, notes=())``: what a real-time test ran at."""
+    """``record_realtime(time_scale, runs=1, held=True, notes=(), reruns=0)``: what a real-time test ran at;
+    ``reruns``: runs the test itself repeated at the same scale after a failed verdict (counted in the summary)."""
 
-    def record(time_scale: float, runs: int = 1, held: bool = True, notes: Sequence[str] = ()) -> None:
+    def record(time_scale: float, runs: int = 1, held: bool = True, notes: Sequence[str] = (),
+               reruns: int = 0) -> None:
         record_property("time_scale", float(time_scale))
         record_property("time_scale_runs", int(runs))
         record_property("schedule_held", bool(held))
+        record_property("reruns", int(reruns))
         if notes:
             record_property("time_scale_decisions", " | ".join(notes))
 
@@ -59,7 +64,8 @@ def _realtime_reports(reports: Iterable[pytest.TestReport]) -> list[pytest.TestR
 
 
 def realtime_summary(reports: Sequence[pytest.TestReport], reruns: int) -> list[str]:
-    """The real-time summary lines: counts (x1 apart from slow motion), retries, reruns, one line per test."""
+    """The real-time summary lines: counts (x1 apart from slow motion), retries, reruns (``reruns`` of a rerun
+    plugin plus those the tests made themselves), one line per test."""
     passed = [r for r in reports if r.passed]
     failed = [r for r in reports if r.failed]
     skipped = [r for r in reports if r.skipped]
@@ -68,6 +74,7 @@ def realtime_summary(reports: Sequence[pytest.TestReport], reruns: int) -> list[
     slow = len(passed) - len(at_x1) - len(untimed)
     retried = [r for r in reports if int(_props(r).get("time_scale_runs", 1)) > 1]
     untimed_note = f", {len(untimed)} without a recorded time scale" if untimed else ""
+    reruns += sum(int(_props(r).get("reruns", 0)) for r in reports)
     lines = [f"real time: {len(passed)} passed ({len(at_x1)} at x1, {slow} in slow motion{untimed_note}), "
              f"{len(failed)} failed, {len(skipped)} skipped; {len(retried)} needed a slower retry; {reruns} reruns"]
     for r in reports:
@@ -80,10 +87,13 @@ def realtime_summary(reports: Sequence[pytest.TestReport], reruns: int) -> list[
             extra.append(f"{p['time_scale_runs']} runs")
         if p.get("schedule_held") is False:
             extra.append("schedule not held")
+        if int(p.get("reruns", 0)):
+            extra.append(f"{p['reruns']} rerun after a failed verdict")
         if r.skipped and isinstance(r.longrepr, tuple):
             extra.append(str(r.longrepr[2]))
         lines.append(f"  {outcome:7s} {where:6s} {r.nodeid}" + (f" ({'; '.join(extra)})" if extra else ""))
-        if p.get("time_scale_decisions") and (r.failed or int(p.get("time_scale_runs", 1)) > 1):
+        if p.get("time_scale_decisions") and (r.failed or int(p.get("time_scale_runs", 1)) > 1
+                                              or int(p.get("reruns", 0))):
             lines.append(f"          {p['time_scale_decisions']}")
     return lines
 

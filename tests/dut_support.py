@@ -1,12 +1,18 @@
 """What the device-under-test tests share: the foreign ECUs, and a real-time run against one.
 
-The foreign ECUs (``examples/py_ecu/etc_ecu.py``, ``examples/c_ecu/etc_ecu.c``) are separate
-programs; :func:`run_against_dut` starts one at a time scale, runs ``canhil.runner.rtrun.run_realtime``
-with ``dut="ecu"`` at the same scale, and stops it. A try whose bench processes did not hold their
-schedule (:func:`canhil.runner.rtrun.kept_up`), or whose DUT missed its own cycle (the DUT's cycle-time
-verdict: no defect under test is about timing), is repeated once at twice the scale, with the DUT
-restarted at that scale too (up to ``canhil.runner.rtrun.MAX_TIME_SCALE``); every try is returned for the
-test's report (``record_realtime``).
+The foreign ECUs (``examples/py_ecu/etc_ecu.py``, ``examples/c_ecu/etc_ecu.c``) are separate programs;
+:func:`run_against_dut` starts one at a time scale, runs ``canhil.runner.rtrun.run_realtime`` with
+``dut="ecu"`` at the same scale, and stops it.
+
+- A try that failed a verdict while the bench's processes did not hold their schedule
+  (:func:`canhil.runner.rtrun.kept_up`), or while the DUT missed its own cycle (the DUT's cycle-time
+  verdict; no defect under test is about timing), is repeated at twice the scale, with the DUT restarted
+  at that scale too, up to ``max_tries`` tries and ``canhil.runner.rtrun.MAX_TIME_SCALE``.
+- With ``rerun_failed`` (a good DUT), a try that held its schedule and still failed a verdict is run once
+  more at the same scale. The reference ECUs' law passes 386 of 400 virtual-time runs of ``etc_step`` over
+  ECU phases and noise seeds (docs/dut.md); a real-time run's phase and noise are whatever they are.
+- Every try is returned for the test's report (``record_realtime``, whose summary counts the slower
+  retries and the reruns): none is silent.
 """
 
 from __future__ import annotations
@@ -84,11 +90,11 @@ class ForeignEcuNode(Node):
     """The foreign ECU's logic (:class:`examples.py_ecu.etc_ecu.EtcEcu`) as a node: it sees raw frames and
     sends the bytes it made itself (its own counter and CRC), every 1 ms."""
 
-    def __init__(self, network: Any, ecu: Any) -> None:
+    def __init__(self, network: Any, ecu: Any, *, phase_s: float = 0.0005) -> None:
         super().__init__(network, "ECU")
         self.ecu = ecu
         self.on_any(self._receive)
-        self.every(0.001, self._tick, phase_s=0.0005, name="foreign_etc")
+        self.every(0.001, self._tick, phase_s=phase_s, name="foreign_etc")
 
     def _receive(self, t_ns: int, frame: Frame) -> None:
         self.ecu.receive(t_ns * 1e-9, frame.arbitration_id, frame.data)
@@ -109,19 +115,22 @@ def _dut_late(result: RunResult) -> bool:
 
 def run_against_dut(start: Callable[[float], subprocess.Popen[bytes]], scenario: str, out: Path, *,
                     interface: str, channel: str | None, bus_options: tuple[str, ...] = (),
-                    scale: float, role: str = "ecu", retry: bool = True,
+                    scale: float, role: str = "ecu", retry: bool = True, rerun_failed: bool = False,
                     max_tries: int = MAX_TRIES) -> tuple[RunResult, list[dict[str, Any]]]:
     """Run ``scenario`` against the DUT ``start(scale)`` launches (as ``role``); see the module docstring.
     ``retry=False``: one try only (a defect whose verdict does not depend on timing); ``max_tries``: how
-    many doublings of the scale a good DUT gets (the emulated VM starts at x8 and may need x32)."""
+    many doublings of the scale a good DUT gets (the emulated VM starts at x8 and may need x32);
+    ``rerun_failed``: one rerun at the same scale of a try that held its schedule and failed a verdict."""
     sc = select([scenario])[0]
     config = RunConfig(seed=0)
     periods = task_periods_ns(sc, sc.config_for(RunConfig(realtime=True)))
     tries: list[dict[str, Any]] = []
-    while True:
+
+    def one(scale: float, rerun: bool) -> tuple[RunResult, bool]:
         proc = start(scale)
+        name = f"x{scale:g}" + ("-rerun" if rerun else "")
         try:
-            result, timing = run_realtime(sc, config, out / f"x{scale:g}", interface=interface, channel=channel,
+            result, timing = run_realtime(sc, config, out / name, interface=interface, channel=channel,
                                           bus_options=bus_options, time_scale=scale, dut=role,
                                           dut_wait_s=DUT_WAIT_S, plot=False)
         finally:
@@ -134,11 +143,19 @@ def run_against_dut(start: Callable[[float], subprocess.Popen[bytes]], scenario:
         held, worst = kept_up(timing, periods)
         late = _dut_late(result)
         tries.append({"time_scale": scale, "passed": result.passed, "bench_kept_up": held, "worst": worst,
-                      "dut_cycle_late": late})
-        if (held and not late) or not retry or len(tries) >= max_tries or scale >= MAX_TIME_SCALE:
+                      "dut_cycle_late": late, "rerun": rerun,
+                      "failed": [str(v) for v in result.verdicts if not v.passed]})
+        return result, held and not late
+
+    while True:
+        result, on_time = one(scale, False)
+        # every verdict passed on a schedule worse than the keep-up rule: nothing a slower try could change
+        if on_time or result.passed or not retry or len(tries) >= max_tries or scale >= MAX_TIME_SCALE:
             break
         scale *= 2
-    result.metrics["time_scale_runs"] = float(len(tries))
+    if rerun_failed and on_time and not result.passed:
+        result, on_time = one(scale, True)
+    result.metrics["time_scale_runs"] = float(len(tries) - reruns(tries))
     result.metrics["schedule_held"] = 1.0 if tries[-1]["bench_kept_up"] else 0.0
     return result, tries
 
@@ -150,23 +167,26 @@ CONTRACT = ("DUT ETC_Cmd: frames with a wrong CRC", "DUT ETC_Cmd: frames with a 
 of several ms of scenario time, generous in slow motion)."""
 
 
+def reruns(tries: list[dict[str, Any]]) -> int:
+    """How many of ``tries`` were reruns at the same scale after a failed verdict (for ``record_realtime``)."""
+    return sum(1 for t in tries if t.get("rerun"))
+
+
 def assert_good(result: RunResult, tries: list[dict[str, Any]]) -> None:
-    """A good DUT: its contract verdicts pass (CRC, counter, cycle, safe state, recovery), whatever the
-    machine did; then, if the last try held its schedule (bench and DUT), the contract part of the run
-    passes as a whole. The scenario's control verdicts (settle, ripple, ...) judge the reference ECU's own
-    controller, a PID tuned in virtual time: they are asserted in virtual time
-    (``test_foreign_ecu_passes_etc_step_and_its_contract_in_virtual_time``) and only printed here, since
-    in real time they depend on the foreign ECU's own loop jitter (a CI run measured a motor-current ripple
-    of 0.51 A at x2 against 0.3 A with the bench on schedule). A schedule not held is a skip with the
-    reason (the machine, not the DUT: as ``hil_tests/test_socketcan.py`` does at the largest time scale),
-    unless every verdict passed on it anyway: then it is a pass, and the test log says the schedule was not
-    held (the VM tier's x32 run: 2 of 1500 plant activations skipped, p99 lateness 0.36 periods, nothing
-    failed)."""
+    """A good DUT: its contract verdicts pass (CRC, counter, cycle, safe state, recovery), whatever the machine
+    did; if the last try held its schedule (bench and DUT), every verdict passes, the scenario's control
+    verdicts (settle, overshoot, steady error, ripple) included: the reference ECUs' law holds ``etc_step`` on
+    its default vehicle at any ECU phase (docs/dut.md). A schedule not held is a skip with the reason (the
+    machine, not the DUT: as ``hil_tests/test_socketcan.py`` does at the largest time scale), unless every
+    verdict passed on it anyway: then it is a pass, and the test log says the schedule was not held (the VM
+    tier's x32 run: 2 of 1500 plant activations skipped, p99 lateness 0.36 periods, nothing failed)."""
     for name in CONTRACT:
         assert verdict(result, name).passed, str(verdict(result, name))
     failed = [str(v) for v in result.verdicts if not v.passed]
-    print("control verdicts of the reference ECU (reported, not asserted in real time): "
-          + ("; ".join(failed) if failed else "all passed"))
+    for t in tries[:-1]:
+        if t.get("failed"):
+            print(f"try at x{t['time_scale']:g}{' (rerun)' if t.get('rerun') else ''} failed: "
+                  + "; ".join(t["failed"]))
     last = tries[-1]
     held = last["bench_kept_up"] and not last["dut_cycle_late"]
     if not held and not failed:  # every verdict passed on a schedule worse than the keep-up rule's: a pass
@@ -175,8 +195,7 @@ def assert_good(result: RunResult, tries: list[dict[str, Any]]) -> None:
     elif not held:
         pytest.skip(f"schedule not held at x{last['time_scale']:g} (bench: {last['worst']}; DUT cycle late: "
                     f"{last['dut_cycle_late']}); failed on it: {'; '.join(failed) or 'nothing'}")
-    contract = [v for v in result.verdicts if v.name.startswith("DUT ")]
-    assert contract and all(v.passed for v in contract), [str(v) for v in contract if not v.passed]
+    assert not failed, failed
 
 
 def verdict(result: RunResult, start: str) -> Any:

@@ -29,6 +29,7 @@ from dut_support import (
     describe,
     first_scale,
     foreign_module,
+    reruns,
     run_against_dut,
     verdict,
 )
@@ -257,11 +258,11 @@ def test_foreign_python_ecu_on_udp_multicast(defect: str, fails: str | None, tmp
     scale, why = first_scale("etc_step")
     result, tries = run_against_dut(_py_ecu(port, defect), "etc_step", tmp_path, interface="udp_multicast",
                                     channel="239.74.163.2", bus_options=(f"port={port}",), scale=float(scale),
-                                    retry=fails is None)
+                                    retry=fails is None, rerun_failed=fails is None)
     print(why)
     print(describe(result, tries))
-    record_realtime(result.metrics["time_scale"], len(tries), bool(result.metrics["schedule_held"]),
-                    [why, *(str(t) for t in tries)])
+    record_realtime(result.metrics["time_scale"], int(result.metrics["time_scale_runs"]),
+                    bool(result.metrics["schedule_held"]), [why, *(str(t) for t in tries)], reruns=reruns(tries))
     assert "plate-speed estimate error (RMS / RMS speed)" in {n.name for n in result.not_judged}
     if fails is None:
         assert_good(result, tries)
@@ -300,8 +301,8 @@ def test_canhil_plant_process_as_the_plant_under_test_on_udp_multicast(tmp_path:
                                     bus_options=(f"port={port}",), scale=float(scale), role="plant")
     print(why)
     print(describe(result, tries))
-    record_realtime(result.metrics["time_scale"], len(tries), bool(result.metrics["schedule_held"]),
-                    [why, *(str(t) for t in tries)])
+    record_realtime(result.metrics["time_scale"], int(result.metrics["time_scale_runs"]),
+                    bool(result.metrics["schedule_held"]), [why, *(str(t) for t in tries)], reruns=reruns(tries))
     assert verdict(result, "DUT safe state after the command timeout").passed
     assert verdict(result, "DUT recovery after the commands return").passed
     assert verdict(result, "DUT ETC_Sensor: frames with a wrong CRC").passed

@@ -39,11 +39,48 @@ ETC_CONTRACT = ("DUT ETC_Cmd: frames with a wrong CRC", "DUT ETC_Cmd: frames wit
                 "DUT recovery after ETC_Sensor returns")
 
 
-def _judge(source: Path, flags: list[str], scenario: str, tmp_path: Path, tag: str) -> RunResult:
-    lib = compile_c(source, tmp_path / f"{tag}.so", flags, core=True)
+def _judge(source: Path, flags: list[str], scenario: str, tmp_path: Path, tag: str, *, seed: int = 0,
+           phase_s: float = 0.0005, lib: Path | None = None) -> RunResult:
+    lib = lib or compile_c(source, tmp_path / f"{tag}.so", flags, core=True)
     net = Network()
-    return run_virtual_dut(select([scenario])[0], RunConfig(seed=0, network=net), "ecu",
-                           [SharedLibraryNode(net, "ECU", lib)], tmp_path / tag)
+    return run_virtual_dut(select([scenario])[0], RunConfig(seed=seed, network=net), "ecu",
+                           [SharedLibraryNode(net, "ECU", lib, phase_s=phase_s)], tmp_path / tag)
+
+
+@pytest.fixture(scope="module")
+def good_etc_core(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return compile_c(C_ECU, tmp_path_factory.mktemp("core") / "good.so", [], core=True)
+
+
+PHASES = [(k * 1e-4, 0) for k in range(10)] + [(k * 2e-4 + 5e-5, 11) for k in range(5)]
+"""(ECU phase in its period, noise seed): the good build passes etc_step wherever its task runs against the
+plant's sensor frame (before the frame has arrived, the task works on the last period's sample: almost a
+period more delay), not only at the phase canhil's own ECU runs at. Seed 0 was among the runs the numbers
+were searched on (``tools/tune_c_etc_ecu.py``), seed 11 was not; over 20 phases x 20 noise seeds 386 of 400
+runs pass, the rest at a steady error of 0.10-0.11 deg against 0.1 (docs/dut.md)."""
+
+
+@pytest.mark.parametrize(("phase_s", "seed"), PHASES, ids=[f"{p * 1e3:.2f}ms-seed{s}" for p, s in PHASES])
+def test_good_c_etc_ecu_passes_etc_step_at_any_phase(phase_s: float, seed: int, good_etc_core: Path,
+                                                     tmp_path: Path) -> None:
+    result = _judge(C_ECU, [], "etc_step", tmp_path, "good", seed=seed, phase_s=phase_s, lib=good_etc_core)
+    assert result.passed, [str(v) for v in result.verdicts if not v.passed]
+
+
+def test_python_and_c_reference_ecus_run_the_same_law(good_etc_core: Path, tmp_path: Path) -> None:
+    """``examples/py_ecu/etc_ecu.py`` and ``examples/c_ecu/etc_ecu.c`` are one law in two languages: the same
+    verdicts to five digits on the same run (seed 1, phase 0.3 ms)."""
+    import cantools
+    from dut_support import ROOT, ForeignEcuNode, foreign_module
+
+    c = _judge(C_ECU, [], "etc_step", tmp_path, "c", seed=1, phase_s=0.0003, lib=good_etc_core)
+    db = cantools.database.load_file(str(ROOT / "dbc" / "canhil.dbc"))
+    net = Network()
+    py = run_virtual_dut(select(["etc_step"])[0], RunConfig(seed=1, network=net), "ecu",
+                         [ForeignEcuNode(net, foreign_module().EtcEcu(db, "none"), phase_s=0.0003)], tmp_path / "py")
+    assert [(v.name, round(v.measured, 5)) for v in py.verdicts] == [(v.name, round(v.measured, 5))
+                                                                      for v in c.verdicts]
+    assert c.passed
 
 
 @pytest.mark.parametrize("build", list(BUILDS))

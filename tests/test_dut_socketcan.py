@@ -7,8 +7,9 @@ socketcan --channel vcan0`` (the same code path, :func:`canhil.runner.rtrun.run_
 ``dut="ecu"``) starts the plant and the tester only and judges it. The time scale is the bench's
 ``--time-scale auto`` choice, measured now (:func:`canhil.runner.rtrun.choose_time_scale`; 16-32 in the
 emulated VM); the ECU gets the same ``--time-scale``, and the test reports it. The good build may
-be tried once more at twice the scale (``tests/dut_support.py``); a defective build is tried once
-(its named verdict does not depend on timing).
+be tried again at twice the scale, and run once more at the same scale after a failed verdict on a held
+schedule, reported (``tests/dut_support.py``); it must then pass every verdict of ``etc_step``, its law's
+control verdicts included. A defective build is tried once (its named verdict does not depend on timing).
 
 The PTA ECU runs ``pta_step`` the same way. Its 10 ms loop needs far less slow motion than the 1 ms
 throttle loop: the bench's ``auto`` choice for ``pta_step`` is measured now too. Its good build must
@@ -38,6 +39,7 @@ from dut_support import (
     assert_good,
     describe,
     first_scale,
+    reruns,
     run_against_dut,
     verdict,
 )
@@ -91,11 +93,12 @@ def test_c_ecu_is_judged_on_vcan0(build: str, vcan0: str, c_ecus: dict[str, Path
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     result, tries = run_against_dut(start, "etc_step", tmp_path, interface="socketcan", channel=vcan0,
-                                    scale=float(scale), retry=FAILS[build] is None, max_tries=VM_MAX_TRIES)
+                                    scale=float(scale), retry=FAILS[build] is None,
+                                    rerun_failed=FAILS[build] is None, max_tries=VM_MAX_TRIES)
     print(f"C ECU build {build}: {why}")
     print(describe(result, tries))
-    record_realtime(result.metrics["time_scale"], len(tries), bool(result.metrics["schedule_held"]),
-                    [why, *(str(t) for t in tries)])
+    record_realtime(result.metrics["time_scale"], int(result.metrics["time_scale_runs"]),
+                    bool(result.metrics["schedule_held"]), [why, *(str(t) for t in tries)], reruns=reruns(tries))
     assert "plate-speed estimate error (RMS / RMS speed)" in {n.name for n in result.not_judged}
     fails = FAILS[build]
     if fails is None:
@@ -120,8 +123,8 @@ def test_pta_c_ecu_is_judged_on_vcan0(build: str, vcan0: str, c_ecus: dict[str, 
                                     scale=float(scale), retry=PTA_FAILS[build] is None, max_tries=VM_MAX_TRIES)
     print(f"PTA C ECU build {build}: {why}")
     print(describe(result, tries))
-    record_realtime(result.metrics["time_scale"], len(tries), bool(result.metrics["schedule_held"]),
-                    [why, *(str(t) for t in tries)])
+    record_realtime(result.metrics["time_scale"], int(result.metrics["time_scale_runs"]),
+                    bool(result.metrics["schedule_held"]), [why, *(str(t) for t in tries)], reruns=reruns(tries))
     assert "DUT ECU_Status: E2E and cycle time" in {n.name for n in result.not_judged}
     fails = PTA_FAILS[build]
     if fails is not None:

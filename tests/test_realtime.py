@@ -165,8 +165,8 @@ def test_realtime_summary_counts_x1_apart_from_slow_motion() -> None:
 
     from conftest import realtime_summary
 
-    def rep(outcome: str, scale: float | None, runs: int = 1) -> object:
-        props = [] if scale is None else [("time_scale", scale), ("time_scale_runs", runs)]
+    def rep(outcome: str, scale: float | None, runs: int = 1, reruns: int = 0) -> object:
+        props = [] if scale is None else [("time_scale", scale), ("time_scale_runs", runs), ("reruns", reruns)]
         return SimpleNamespace(passed=outcome == "passed", failed=outcome == "failed",
                                skipped=outcome == "skipped", outcome=outcome, user_properties=props,
                                nodeid=f"t{scale}", longrepr=("f", 1, "Skipped: busy"))
@@ -177,6 +177,10 @@ def test_realtime_summary_counts_x1_apart_from_slow_motion() -> None:
     assert lines[0] == ("real time: 3 passed (2 at x1, 1 in slow motion), 1 failed, 1 skipped; "
                         "1 needed a slower retry; 1 reruns")
     assert any("x4" in line and "2 runs" in line for line in lines[1:])
+    # a rerun a test made itself (a good DUT run again after a failed verdict) counts with the plugin's
+    lines = realtime_summary([*reports, rep("passed", 1.0, reruns=1)], reruns=1)
+    assert lines[0].endswith("1 needed a slower retry; 2 reruns")
+    assert any("1 rerun after a failed verdict" in line for line in lines[1:])
 
 
 @pytest.mark.realtime

@@ -6,10 +6,10 @@
  * counter (byte 1, bits 0..3) and CRC-8 SAE J1850 in byte 0 over the E2E data id (low, high byte)
  * and bytes 1..7. It reads ETC_Sensor (0x100, 1 ms) and Driver_Cmd (0x200, 10 ms) and checks each
  * (DLC 8, CRC, repeated counter, timeout after 3 cycles, valid again after 2 good frames). With both
- * valid it runs the throttle position controller (the same law as examples/py_ecu/etc_ecu.py: a
- * speed profile towards the setpoint, a speed loop on an alpha-beta estimate, spring, preload and
- * friction feed-forward, an integrator, a frozen command while the plate holds at the setpoint);
- * otherwise it sends the safe command 0 V.
+ * valid it runs the throttle position controller (the same law as examples/py_ecu/etc_ecu.py: an
+ * observer on the nominal plate with the measured current as its input, a speed profile towards the
+ * setpoint, a speed loop, spring, preload and friction feed-forward, an integrator, and a hold decided
+ * on sample means; control_step below); otherwise it sends the safe command 0 V.
  *
  *   cc -O2 -o etc_ecu etc_ecu.c -lm
  *   ./etc_ecu [--interface vcan0] [--time-scale K] [--duration S]
@@ -46,53 +46,160 @@
 #define DATA_ID_DRIVER_CMD 4608u
 #define PERIOD_S 0.001
 
-/* Controller (the values of examples/py_ecu/etc_ecu.py's Controller defaults). */
-#define KV 0.0367
-#define BRAKE_DEG_S2 27733.0
-#define K_LIN 89.88
-#define KI 326.0
-#define DEADBAND_DEG 0.05
-#define MAX_SPEED 1500.0
-#define HOLD_BAND_DEG 0.082
-#define HOLD_SPEED 30.0
-#define BETA 0.3724
-#define FRICTION 2.475
+/* Controller: the values of examples/py_ecu/etc_ecu.py's Controller defaults. Each can be set with -DNAME=VALUE
+ * (tools/tune_c_etc_ecu.py searches them; docs/dut.md says how they were chosen). */
+#ifndef KV
+#define KV 0.0357 /* V per deg/s of speed error */
+#endif
+#ifndef BRAKE_DEG_S2
+#define BRAKE_DEG_S2 27733.0 /* deceleration of the speed profile */
+#endif
+#ifndef K_LIN
+#define K_LIN 129.19 /* 1/s: the profile's linear part near the setpoint */
+#endif
+#ifndef KI
+#define KI 315.1 /* V/(deg s) */
+#endif
+#ifndef DEADBAND_DEG
+#define DEADBAND_DEG 0.0653 /* the integrator stops inside it */
+#endif
+#ifndef MAX_SPEED
+#define MAX_SPEED 1500.0 /* deg/s */
+#endif
+#ifndef HOLD_BAND_DEG
+#define HOLD_BAND_DEG 0.0595 /* a plate at rest this close to the setpoint is held */
+#endif
+#ifndef HOLD_SPEED
+#define HOLD_SPEED 32.5 /* deg/s: and its speed estimate below this */
+#endif
+#ifndef FRICTION
+#define FRICTION 1.820 /* Coulomb feed-forward, in units of FRICTION_V */
+#endif
+#ifndef RELEASE_DEG
+#define RELEASE_DEG 0.1252 /* a hold whose mean error exceeds this is released */
+#endif
+#ifndef REST_BAND_DEG
+#define REST_BAND_DEG 0.0698 /* largest move of a WINDOW mean over WINDOW samples of a plate at rest */
+#endif
+#ifndef KO_X
+#define KO_X 0.4922 /* observer gains */
+#endif
+#ifndef KO_V
+#define KO_V 149.43
+#endif
+#ifndef KO_D
+#define KO_D 27457.0
+#endif
+#define WINDOW 8
+#define RING (2 * WINDOW)
+
+/* The nominal throttle body, as holding voltages and as accelerations of the plate (deg/s^2): the return
+ * spring and the limp-home preload, Coulomb friction, per ampere of motor current, viscous friction. */
 #define SPRING_V_PER_DEG 0.0060
 #define PRELOAD_V 1.55
 #define FRICTION_V 1.1
 #define LIMP_HOME_DEG 11.0
-
-
+#define ACCEL_PER_A 10450.0
+#define SPRING_PER_S2 41.4
+#define PRELOAD_DEG_S2 10800.0
+#define COULOMB_DEG_S2 7750.0
+#define VISCOUS_PER_S 4.19
 
 static uint16_t u16(const uint8_t *d, int byte) { return (uint16_t)(d[byte] | (d[byte + 1] << 8)); }
 
-struct controller { int started, holding; double x, v, integral, u; };
+struct controller {
+    int started, holding, last_counter, n, rest_count, hold_n;
+    double x, v, d, integral, u, current, setpoint, hold_sum;
+    double ring[RING]; /* the last RING samples, the newest at (n - 1) % RING */
+};
 
 static double clamp(double x, double lo, double hi) { return x < lo ? lo : x > hi ? hi : x; }
 
-static double control_step(struct controller *c, double angle, double setpoint) {
-    if (!c->started) { c->started = 1; c->x = angle; c->v = 0.0; }
-    double pred = c->x + c->v * PERIOD_S;
-    double r = angle - pred;
-    c->x = pred + 0.5 * r;
-    c->v += BETA * r / PERIOD_S;
+/* Mean of the WINDOW samples that end `back` samples before the newest. */
+static double window_mean(const struct controller *c, int back) {
+    double sum = 0.0;
+    for (int k = 0; k < WINDOW; k++) sum += c->ring[(c->n - 1 - back - k + 2 * RING) % RING];
+    return sum / WINDOW;
+}
+
+/* The nominal spring and preload voltage that holds the plate at `setpoint`: the middle of its static band. */
+static double hold_voltage(double setpoint) {
+    double off = setpoint - LIMP_HOME_DEG;
+    return SPRING_V_PER_DEG * off + (fabs(off) > 0.2 ? copysign(PRELOAD_V, off) : 0.0);
+}
+
+/* The plate's acceleration (deg/s^2) that the nominal model expects at angle x, speed v and mean current i (A),
+ * plus the estimated unknown part d; a plate at rest stays at rest while the force is inside the Coulomb band. */
+static double model_accel(double x, double v, double i, double d) {
+    double dev = x - LIMP_HOME_DEG;
+    double preload = fabs(dev) > 0.05 ? copysign(PRELOAD_DEG_S2, dev) : PRELOAD_DEG_S2 * dev / 0.05;
+    double drive = ACCEL_PER_A * i - SPRING_PER_S2 * dev - preload - VISCOUS_PER_S * v + d;
+    if (fabs(v) < 3.0) {
+        if (fabs(drive) < COULOMB_DEG_S2) return -v / PERIOD_S; /* stuck */
+        return drive - copysign(COULOMB_DEG_S2, drive);
+    }
+    return drive - copysign(COULOMB_DEG_S2, v);
+}
+
+/* One period of the law: the plate angle (deg), the motor current (A) and the setpoint (deg) -> the motor voltage.
+ *
+ * samples: the sensor samples that are new since the last period, from the sensor frame's alive counter (0 when
+ * this period's frame is still queued on the bus, 2 when it came just after the last period). The observer (the
+ * angle, the speed and an unknown constant acceleration d, on the nominal model with the measured current as its
+ * input: a steady-state Kalman filter for 0.053 deg of sensor noise) advances one period per sample, on its own
+ * prediction over a sample it did not see: a sample seen twice is not a plate that stood still.
+ *
+ * The approach: a speed profile towards the setpoint (the braking distance at BRAKE_DEG_S2, linear near it), a
+ * speed loop on the observer's speed, spring, preload and Coulomb friction fed forward, an integrator.
+ *
+ * Near the setpoint the plate sticks, and what decides there is taken on sample means, not on single noisy
+ * samples: a hold begins once the plate has been at rest (the mean of the last WINDOW samples moved less than
+ * REST_BAND_DEG from the mean of the WINDOW before) for WINDOW samples in a row within HOLD_BAND_DEG of the
+ * setpoint. Held, the command is the nominal spring and preload voltage, the middle of the static band, so no
+ * sensor noise reaches the motor (the last command of the approach may lie near the band's edge and creep). The
+ * hold's own mean error releases it: beyond 0.2 deg after WINDOW samples, beyond RELEASE_DEG after 3 WINDOW. */
+static double control_step(struct controller *c, double angle, double current, double setpoint, int samples) {
+    if (!c->started) {
+        c->started = 1; c->x = angle; c->v = 0.0; c->d = 0.0; c->current = current; c->setpoint = setpoint;
+        for (int k = 0; k < RING; k++) c->ring[k] = angle;
+        samples = 0;
+    }
+    for (int k = 0; k < samples; k++) {
+        double a = model_accel(c->x, c->v, 0.5 * (c->current + current), c->d);
+        double xp = c->x + c->v * PERIOD_S + 0.5 * a * PERIOD_S * PERIOD_S;
+        double vp = c->v + a * PERIOD_S;
+        if (k < samples - 1) { c->x = xp; c->v = vp; continue; } /* a sample it did not see */
+        double r = angle - xp;
+        c->x = xp + KO_X * r;
+        c->v = vp + KO_V * r;
+        c->d = clamp(c->d + KO_D * r, -30000.0, 30000.0);
+    }
+    if (samples > 0) {
+        c->current = current;
+        for (int k = 0; k < samples; k++) c->ring[c->n++ % RING] = angle;
+        c->rest_count = fabs(window_mean(c, 0) - window_mean(c, WINDOW)) < REST_BAND_DEG ? c->rest_count + 1 : 0;
+        if (c->holding) { c->hold_sum += angle; c->hold_n++; }
+    }
+    if (setpoint != c->setpoint) { c->setpoint = setpoint; c->holding = 0; c->rest_count = 0; }
     double e = setpoint - c->x;
     if (c->holding) {
-        if (fabs(e) < 2.0 * HOLD_BAND_DEG) return c->u;
-        c->holding = 0;
-    } else if (fabs(e) < HOLD_BAND_DEG && fabs(c->v) < HOLD_SPEED) {
-        c->holding = 1;
+        double eh = setpoint - c->hold_sum / (c->hold_n > 0 ? c->hold_n : 1);
+        if (!((c->hold_n >= WINDOW && fabs(eh) > 0.2) || (c->hold_n >= 3 * WINDOW && fabs(eh) > RELEASE_DEG)
+              || fabs(e) > 1.0)) return c->u;
+        c->holding = 0; c->rest_count = 0;
+    } else if (c->rest_count >= WINDOW && fabs(setpoint - window_mean(c, 0)) < HOLD_BAND_DEG
+               && fabs(c->v) < HOLD_SPEED) {
+        c->holding = 1; c->hold_sum = 0.0; c->hold_n = 0; c->integral = 0.0;
+        c->u = hold_voltage(setpoint);
         return c->u;
     }
     double vd;
     double prof = sqrt(2.0 * BRAKE_DEG_S2 * fabs(e));
     if (fabs(e) * K_LIN < prof) vd = K_LIN * e;
     else vd = copysign(fmin(MAX_SPEED, prof), e);
-    double off = setpoint - LIMP_HOME_DEG;
-    double hold = SPRING_V_PER_DEG * off + (fabs(off) > 0.2 ? copysign(PRELOAD_V, off) : 0.0);
     if (fabs(e) > DEADBAND_DEG) c->integral = clamp(c->integral + KI * e * PERIOD_S, -4.0, 4.0);
     double friction = fabs(vd) > 20.0 ? copysign(FRICTION * FRICTION_V, vd) : 0.0;
-    c->u = clamp(hold + KV * (vd - c->v) + friction + c->integral, -12.0, 12.0);
+    c->u = clamp(hold_voltage(setpoint) + KV * (vd - c->v) + friction + c->integral, -12.0, 12.0);
     return c->u;
 }
 
@@ -131,7 +238,10 @@ static void ecu_period(struct ecu *e, double t, struct can_frame *f) {
         double tps1 = u16(e->sensor.data, 2) * 0.01;
         double tps2 = (4.5 - u16(e->sensor.data, 4) * 0.001) / 0.04;
         double setpoint = u16(e->driver.data, 2) * 0.01;
-        e->u = control_step(&e->ctl, 0.5 * (tps1 + tps2), setpoint);
+        double current = (int16_t)u16(e->sensor.data, 6) * 0.001;
+        int samples = e->ctl.started ? (e->sensor.counter - e->ctl.last_counter) & 0x0F : 1;
+        e->ctl.last_counter = e->sensor.counter;
+        e->u = control_step(&e->ctl, 0.5 * (tps1 + tps2), current, setpoint, samples);
     } else {
         if (e->closed_loop) e->timed_out_once = 1;
         e->closed_loop = 0;

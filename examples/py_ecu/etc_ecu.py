@@ -2,8 +2,9 @@
 
 It is what a supplier's prototype looks like to the bench: it reads ``ETC_Sensor`` and
 ``Driver_Cmd`` from the bus, checks them itself (its own CRC-8 SAE J1850 over the E2E data id and
-the payload, its own alive-counter and timeout checks), runs a throttle position controller (a
-speed-profile cascade with spring and friction feed-forward, an integrator) every 1 ms and sends
+the payload, its own alive-counter and timeout checks), runs a throttle position controller (an
+observer with the measured current as its input, a speed-profile cascade with spring and friction
+feed-forward, an integrator, a hold decided on sample means) every 1 ms and sends
 ``ETC_Cmd`` with its own counter and CRC. When an input is invalid it sends the safe command 0 V
 until it has seen 2 good frames again. Only the DBC file is shared with the bench.
 
@@ -94,14 +95,23 @@ class Input:
 
 
 class Controller:
-    """Throttle position control at 1 ms on the fused sensor angle (deg) -> motor voltage (V).
+    """Throttle position control at 1 ms: the fused sensor angle (deg), the motor current (A) -> motor voltage (V).
 
-    A speed profile towards the setpoint (the braking distance at ``brake_deg_s2``), a speed loop on an
-    alpha-beta estimate, the return spring's and the Coulomb friction's torque fed forward from a
-    nominal model, an integrator for what the model misses. Near the setpoint with the plate at rest
-    the command is frozen (the plate sticks: no hunting). The gains came from a random search on
-    ``etc_step`` in virtual time (its verdicts' measured values over their limits); the C ECU
-    (``examples/c_ecu/etc_ecu.c``) uses the same numbers.
+    The same law and numbers as the C ECU (``examples/c_ecu/etc_ecu.c``, ``control_step``; docs/dut.md says
+    how they were chosen):
+
+    * an observer of the angle, the speed and an unknown constant acceleration on the nominal plate, with the
+      measured current as its input (a steady-state Kalman filter for 0.053 deg of sensor noise); it advances
+      one period per new sample (the sensor frame's alive counter tells how many), on its own prediction over
+      a sample it did not see;
+    * the approach: a speed profile towards the setpoint (braking distance at ``brake_deg_s2``, linear near
+      it), a speed loop on the observer's speed, the return spring's, the preload's and the Coulomb friction's
+      voltage fed forward from the nominal model, an integrator for what the model misses;
+    * the hold, decided on sample means: once the plate has been at rest (the mean of the last 8 samples moved
+      less than ``rest_band_deg`` from the mean of the 8 before) for 8 samples in a row within
+      ``hold_band_deg`` of the setpoint, the command is the nominal spring and preload voltage (the middle of
+      the static band: no sensor noise reaches the motor); the hold's own mean error releases it (0.2 deg after
+      8 samples, ``release_deg`` after 24).
     """
 
     R_OHM = 1.5
@@ -111,48 +121,107 @@ class Controller:
     """Nominal preload at limp-home, as holding voltage."""
     FRICTION_V = 1.1
     LIMP_HOME_DEG = 11.0
+    ACCEL_PER_A = 10450.0
+    """Nominal plate acceleration (deg/s²) per ampere; spring, preload, Coulomb and viscous terms below."""
+    SPRING_PER_S2 = 41.4
+    PRELOAD_DEG_S2 = 10800.0
+    COULOMB_DEG_S2 = 7750.0
+    VISCOUS_PER_S = 4.19
+    WINDOW = 8
 
-    def __init__(self, kv: float = 0.0367, brake_deg_s2: float = 27733.0, k_lin: float = 89.88,
-                 ki: float = 326.0, deadband_deg: float = 0.05, max_speed: float = 1500.0,
-                 hold_band_deg: float = 0.082, hold_speed: float = 30.0, beta: float = 0.3724,
-                 friction: float = 2.475) -> None:
+    def __init__(self, kv: float = 0.0357, brake_deg_s2: float = 27733.0, k_lin: float = 129.19,
+                 ki: float = 315.1, deadband_deg: float = 0.0653, max_speed: float = 1500.0,
+                 hold_band_deg: float = 0.0595, hold_speed: float = 32.5, friction: float = 1.820,
+                 release_deg: float = 0.1252, rest_band_deg: float = 0.0698,
+                 observer: tuple[float, float, float] = (0.4922, 149.43, 27457.0)) -> None:
         self.kv, self.brake, self.k_lin, self.ki = kv, brake_deg_s2, k_lin, ki
         self.deadband, self.max_speed = deadband_deg, max_speed
-        self.hold_band, self.hold_speed, self.beta, self.friction = hold_band_deg, hold_speed, beta, friction
+        self.hold_band, self.hold_speed, self.friction = hold_band_deg, hold_speed, friction
+        self.release, self.rest_band = release_deg, rest_band_deg
+        self.ko_x, self.ko_v, self.ko_d = observer
         self.reset()
 
     def reset(self) -> None:
         self.x: float | None = None
         self.v = 0.0
+        self.d = 0.0
+        self.current = 0.0
         self.integral = 0.0
         self.u = 0.0
         self.holding = False
+        self.setpoint = 0.0
+        self.samples: list[float] = []
+        self.rest_count = 0
+        self.hold: list[float] = []
 
-    def step(self, angle_deg: float, setpoint_deg: float, dt: float = PERIOD_S) -> float:
+    def hold_voltage(self, setpoint_deg: float) -> float:
+        off = setpoint_deg - self.LIMP_HOME_DEG
+        return self.SPRING_V_PER_DEG * off + (math.copysign(self.PRELOAD_V, off) if abs(off) > 0.2 else 0.0)
+
+    def accel(self, x: float, v: float, current: float) -> float:
+        """The plate acceleration (deg/s²) the nominal model expects, with the estimated unknown part."""
+        dev = x - self.LIMP_HOME_DEG
+        preload = math.copysign(self.PRELOAD_DEG_S2, dev) if abs(dev) > 0.05 else self.PRELOAD_DEG_S2 * dev / 0.05
+        drive = self.ACCEL_PER_A * current - self.SPRING_PER_S2 * dev - preload - self.VISCOUS_PER_S * v + self.d
+        if abs(v) < 3.0:
+            if abs(drive) < self.COULOMB_DEG_S2:
+                return -v / PERIOD_S  # stuck
+            return drive - math.copysign(self.COULOMB_DEG_S2, drive)
+        return drive - math.copysign(self.COULOMB_DEG_S2, v)
+
+    def _mean(self, back: int) -> float:
+        w = self.WINDOW
+        return sum(self.samples[len(self.samples) - back - w:len(self.samples) - back]) / w
+
+    def step(self, angle_deg: float, current_a: float, setpoint_deg: float, samples: int = 1) -> float:
+        """One period; ``samples``: the sensor samples new since the last period (0, 1 or 2)."""
         if self.x is None:
-            self.x, self.v = angle_deg, 0.0
-        pred = self.x + self.v * dt
-        r = angle_deg - pred
-        self.x = pred + 0.5 * r
-        self.v += self.beta * r / dt
+            self.x, self.v, self.d, self.current, self.setpoint = angle_deg, 0.0, 0.0, current_a, setpoint_deg
+            self.samples = [angle_deg] * (2 * self.WINDOW)
+            samples = 0
+        t = PERIOD_S
+        for k in range(samples):
+            a = self.accel(self.x, self.v, 0.5 * (self.current + current_a))
+            xp = self.x + self.v * t + 0.5 * a * t * t
+            vp = self.v + a * t
+            if k < samples - 1:  # a sample it did not see
+                self.x, self.v = xp, vp
+                continue
+            r = angle_deg - xp
+            self.x = xp + self.ko_x * r
+            self.v = vp + self.ko_v * r
+            self.d = max(-30000.0, min(30000.0, self.d + self.ko_d * r))
+        if samples > 0:
+            self.current = current_a
+            self.samples = (self.samples + [angle_deg] * samples)[-2 * self.WINDOW:]
+            rest = abs(self._mean(0) - self._mean(self.WINDOW)) < self.rest_band
+            self.rest_count = self.rest_count + 1 if rest else 0
+            if self.holding:
+                self.hold.append(angle_deg)
+        if setpoint_deg != self.setpoint:
+            self.setpoint, self.holding, self.rest_count = setpoint_deg, False, 0
         e = setpoint_deg - self.x
         if self.holding:
-            if abs(e) < 2.0 * self.hold_band:
+            eh = setpoint_deg - (sum(self.hold) / len(self.hold) if self.hold else setpoint_deg)
+            n = len(self.hold)
+            if not ((n >= self.WINDOW and abs(eh) > 0.2) or (n >= 3 * self.WINDOW and abs(eh) > self.release)
+                    or abs(e) > 1.0):
                 return self.u
-            self.holding = False
-        elif abs(e) < self.hold_band and abs(self.v) < self.hold_speed:
-            self.holding = True
+            self.holding, self.rest_count = False, 0
+        elif (self.rest_count >= self.WINDOW and abs(setpoint_deg - self._mean(0)) < self.hold_band
+              and abs(self.v) < self.hold_speed):
+            self.holding, self.hold, self.integral = True, [], 0.0
+            self.u = self.hold_voltage(setpoint_deg)
             return self.u
-        if abs(e) * self.k_lin < math.sqrt(2.0 * self.brake * abs(e)):
+        prof = math.sqrt(2.0 * self.brake * abs(e))
+        if abs(e) * self.k_lin < prof:
             vd = self.k_lin * e
         else:
-            vd = math.copysign(min(self.max_speed, math.sqrt(2.0 * self.brake * abs(e))), e)
-        off = setpoint_deg - self.LIMP_HOME_DEG
-        hold = self.SPRING_V_PER_DEG * off + (math.copysign(self.PRELOAD_V, off) if abs(off) > 0.2 else 0.0)
+            vd = math.copysign(min(self.max_speed, prof), e)
         if abs(e) > self.deadband:
-            self.integral = max(-4.0, min(4.0, self.integral + self.ki * e * dt))
+            self.integral = max(-4.0, min(4.0, self.integral + self.ki * e * t))
         friction = math.copysign(self.friction * self.FRICTION_V, vd) if abs(vd) > 20.0 else 0.0
-        u = hold + self.kv * (vd - self.v) + friction + self.integral
+        u = self.hold_voltage(setpoint_deg) + self.kv * (vd - self.v) + friction + self.integral
         self.u = max(-12.0, min(12.0, u))
         return self.u
 
@@ -174,6 +243,7 @@ class EtcEcu:
         self.closed_loop = False
         self.timed_out_once = False
         self.u = 0.0
+        self.last_counter: int | None = None
 
     def receive(self, t: float, frame_id: int, data: bytes) -> None:
         inp = self.by_id.get(frame_id)
@@ -187,10 +257,14 @@ class EtcEcu:
         if ok:
             if not self.closed_loop:
                 self.controller.reset()
+                self.last_counter = None
                 self.closed_loop = True
             s = self.sensor.values
             angle = 0.5 * (s["ThrottlePosition"] + (4.5 - s["ThrottleSensor2"]) / 0.04)
-            self.u = self.controller.step(angle, self.driver.values["ThrottleSetpoint"])
+            counter = self.sensor.counter
+            samples = 1 if self.last_counter is None or counter is None else (counter - self.last_counter) & 0x0F
+            self.last_counter = counter
+            self.u = self.controller.step(angle, s["MotorCurrent"], self.driver.values["ThrottleSetpoint"], samples)
         else:
             if self.closed_loop:
                 self.timed_out_once = True

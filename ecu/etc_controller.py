@@ -478,6 +478,18 @@ class _PlateModel:
         self.disturbance = obs.disturbance
         return speed
 
+    def take(self, position: float, current: float, samples: int, unseen_current: float) -> float:
+        """The speed estimate after a period that brought ``samples`` new sensor samples (both controllers'
+        sample handling): one, :meth:`observe` it; none, the observer stays at the sample it has; two or more,
+        it advances over the unseen ones on its predictions with ``unseen_current`` (:func:`_advance_unseen`),
+        then observes the newest."""
+        if samples == 1 or not self.started:
+            return self.observe(position, current)
+        v = _advance_unseen(self, unseen_current, samples)
+        if samples > 1:
+            v = self.observe(position, current)
+        return v
+
     def reset(self) -> None:
         self.started = False
         self.voltage = 0.0
@@ -693,12 +705,7 @@ class EtcSlidingModeController:
                 self._set_delay(key * 1e-5)
         x = position_deg * DEG
         started = m.started
-        if samples == 1 or not started:
-            v = m.observe(x, current_a)
-        else:
-            v = _advance_unseen(m, self.predicted_current, samples)
-            if samples > 1:
-                v = m.observe(x, current_a)
+        v = m.take(x, current_a, samples, self.predicted_current)
         if self.position_gain != 1.0 and started:
             x -= (1.0 - self.position_gain) * m.observer.e_y
         x_law = x  # the angle the law uses; in the stiction region it leans on the observer's prediction
@@ -983,12 +990,7 @@ class EtcPidController:
         """
         m = self.model
         x = position_deg * DEG
-        if samples == 1 or not m.started:
-            v = m.observe(x, current_a)
-        else:
-            v = _advance_unseen(m, m.current, samples)
-            if samples > 1:
-                v = m.observe(x, current_a)
+        v = m.take(x, current_a, samples, m.current)
         ref, ref_rate = self.reference.update(setpoint_deg * DEG)
         if ref < m.x_low:
             ref, ref_rate = m.x_low, 0.0

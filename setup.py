@@ -42,6 +42,7 @@ COMPILED = [
     "ecu/pta_controller.py",
     "ecu/traction_controller.py",
     "ecu/estimators.py",
+    "ecu/debug.py",
     "ecu/optimizer.py",
 ]
 

@@ -46,7 +46,7 @@ DEBUG_LAYOUTS: Final[dict[tuple[str, str], tuple[int, tuple[float, float, float]
 """Per (loop, controller): the ``Source`` code, the SI value of one count of each signal, and
 what the controller's ``debug_values()`` puts there."""
 
-NO_SCALES: Final = (1.0, 1.0, 1.0)
+NO_SCALES: tuple[float, float, float] = (1.0, 1.0, 1.0)
 SOURCES: Final = {code: key for key, (code, _, _) in DEBUG_LAYOUTS.items()}
 """``Source`` code → (loop, controller)."""
 

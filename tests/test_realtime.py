@@ -178,7 +178,8 @@ def test_realtime_summary_counts_x1_apart_from_slow_motion() -> None:
                         "1 needed a slower retry; 1 reruns")
     assert any("x4" in line and "2 runs" in line for line in lines[1:])
     # a rerun a test made itself (a good DUT run again after a failed verdict) counts with the plugin's
-    lines = realtime_summary([*reports, rep("passed", 1.0, reruns=1)], reruns=1)
+    more: Any = [*reports, rep("passed", 1.0, reruns=1)]
+    lines = realtime_summary(more, reruns=1)
     assert lines[0].endswith("1 needed a slower retry; 2 reruns")
     assert any("1 rerun after a failed verdict" in line for line in lines[1:])
 

@@ -114,7 +114,6 @@ class Controller:
       8 samples, ``release_deg`` after 24).
     """
 
-    R_OHM = 1.5
     SPRING_V_PER_DEG = 0.0060
     """Nominal spring torque per degree from limp-home, as holding voltage."""
     PRELOAD_V = 1.55
@@ -152,7 +151,8 @@ class Controller:
         self.setpoint = 0.0
         self.samples: list[float] = []
         self.rest_count = 0
-        self.hold: list[float] = []
+        self.hold_sum = 0.0
+        self.hold_n = 0
 
     def hold_voltage(self, setpoint_deg: float) -> float:
         off = setpoint_deg - self.LIMP_HOME_DEG
@@ -197,20 +197,21 @@ class Controller:
             rest = abs(self._mean(0) - self._mean(self.WINDOW)) < self.rest_band
             self.rest_count = self.rest_count + 1 if rest else 0
             if self.holding:
-                self.hold.append(angle_deg)
+                self.hold_sum += angle_deg
+                self.hold_n += 1
         if setpoint_deg != self.setpoint:
             self.setpoint, self.holding, self.rest_count = setpoint_deg, False, 0
         e = setpoint_deg - self.x
         if self.holding:
-            eh = setpoint_deg - (sum(self.hold) / len(self.hold) if self.hold else setpoint_deg)
-            n = len(self.hold)
+            n = self.hold_n
+            eh = setpoint_deg - self.hold_sum / max(n, 1)
             if not ((n >= self.WINDOW and abs(eh) > 0.2) or (n >= 3 * self.WINDOW and abs(eh) > self.release)
                     or abs(e) > 1.0):
                 return self.u
             self.holding, self.rest_count = False, 0
         elif (self.rest_count >= self.WINDOW and abs(setpoint_deg - self._mean(0)) < self.hold_band
               and abs(self.v) < self.hold_speed):
-            self.holding, self.hold, self.integral = True, [], 0.0
+            self.holding, self.hold_sum, self.hold_n, self.integral = True, 0.0, 0, 0.0
             self.u = self.hold_voltage(setpoint_deg)
             return self.u
         prof = math.sqrt(2.0 * self.brake * abs(e))

@@ -327,7 +327,8 @@ def test_realtime_plant_process_follows_the_physics(network: Network, tmp_path: 
 
 
 @pytest.mark.realtime
-def test_realtime_plant_exits_cleanly_on_ctrl_c(tmp_path: Path) -> None:
+def test_realtime_plant_exits_cleanly_on_ctrl_c(tmp_path: Path, record_realtime: Callable[..., None]) -> None:
+    record_realtime(1.0)  # the plant process runs at x1 (no --time-scale)
     log = tmp_path / "plant.blf"
     plant = subprocess.Popen(PLANT_CMD + ["plant", "pta", "--interface", "udp_multicast",
                                           "--channel", _group(), "--log", str(log)],

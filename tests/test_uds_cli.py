@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import can
 import pytest
@@ -15,6 +15,8 @@ from canhil.codec import default_network
 from canhil.realtime import RealtimeRuntime
 from ecu.diagnostics import attach_diagnostics
 from ecu.node import make_ecu_node
+
+ECU_TIME_SCALE = 4.0  # the ECU fixture runs in slow motion: a diag request is answered well inside P2
 
 
 @pytest.mark.parametrize(("argv", "message"), [
@@ -40,7 +42,7 @@ def ecu_on_virtual_bus() -> Iterator[str]:
     node = make_ecu_node("etc", "smc", network=default_network(), default_setpoint_deg=30.0)
     attach_diagnostics(node)
     bus = can.Bus(interface="virtual", channel=channel)
-    runtime = RealtimeRuntime([node], bus, time_scale=4.0)
+    runtime = RealtimeRuntime([node], bus, time_scale=ECU_TIME_SCALE)
     thread = threading.Thread(target=runtime.run, kwargs={"duration_s": 30.0, "handle_signals": False})
     thread.start()
     try:
@@ -52,7 +54,9 @@ def ecu_on_virtual_bus() -> Iterator[str]:
 
 
 @pytest.mark.realtime
-def test_diag_commands_against_a_running_ecu(ecu_on_virtual_bus: str, capsys: pytest.CaptureFixture[str]) -> None:
+def test_diag_commands_against_a_running_ecu(ecu_on_virtual_bus: str, capsys: pytest.CaptureFixture[str],
+                                            record_realtime: Callable[..., None]) -> None:
+    record_realtime(ECU_TIME_SCALE)
     base = ["diag", "-i", "virtual", "-c", ecu_on_virtual_bus, "--timeout", "2"]
     assert main([*base, "read", "F195", "Mode"]) == 0
     out = capsys.readouterr().out

@@ -16,7 +16,7 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any, cast
 
 import pytest
@@ -79,7 +79,8 @@ def _until(predicate: Any, timeout_s: float, what: str) -> Any:
 
 
 def test_udsoncan_over_can_isotp_reads_and_clears_the_missing_sensor_dtc(
-        ecu_alone: tuple[str, subprocess.Popen[str]]) -> None:
+        ecu_alone: tuple[str, subprocess.Popen[str]], record_realtime: Callable[..., None]) -> None:
+    record_realtime(float(_scale()))  # the ECU and the plant processes run at --time-scale _scale()
     import can
     from udsoncan.client import Client
     from udsoncan.connections import PythonIsoTpConnection

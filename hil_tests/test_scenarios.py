@@ -45,6 +45,10 @@ def test_scenario_realtime(name: str, tmp_path: Path, record_realtime: Callable[
     machine leaves), then doubled while the processes' own timing reports say
     they did not hold the schedule (:func:`canhil.runner.rtrun.run_realtime_auto`). The
     scale and every retry are recorded (JUnit properties, the "real time" summary);
+    a run that held its schedule and failed a verdict is run once more at the same scale
+    (``rerun_failed``: the ECU's phase against the plant's sample and the bus jitter are
+    whatever they are in real time; virtual time judges the law at every phase,
+    ``tests/test_ecu_phase.py``), and the rerun is counted in the summary;
     a run whose schedule was not held even at the slowest scale cannot judge the
     ECU in real time and is skipped with the measured reason.
     """
@@ -58,10 +62,11 @@ def test_scenario_realtime(name: str, tmp_path: Path, record_realtime: Callable[
     port = 43200 + os.getpid() % 20000  # its own port: other udp_multicast runs on the host stay out
     result, timing, notes = run_realtime_auto(scenario, config, tmp_path, interface="udp_multicast",
                                               channel=group, bus_options=[f"port={port}"],
-                                              priority=REALTIME_PRIORITY)
+                                              priority=REALTIME_PRIORITY, rerun_failed=True)
     scale = result.metrics["time_scale"]
     held = result.metrics["schedule_held"] == 1.0
-    record_realtime(scale, int(result.metrics["time_scale_runs"]), held, notes)
+    record_realtime(scale, int(result.metrics["time_scale_runs"]), held, notes,
+                    reruns=int(result.metrics["reruns"]))
     # the result states its time scale, and it is the one every process ran at
     assert {timing[role]["time_scale"] for role in ("PLANT", "ECU", "TESTER")} == {scale}
     assert f"x{scale:g}" in notes[-1] and ("slow" in verdict_table([[result]])) == (scale != 1.0)

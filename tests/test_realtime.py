@@ -319,3 +319,38 @@ def test_schedule_keeps_the_agreed_time_zero_when_the_process_starts_late(networ
     assert runtime.wall0 == start_at
     assert runtime.woke_late_s >= 0.004
     assert abs(runtime.t0_ns - zero_at) < 1e6, (runtime.t0_ns - zero_at) / 1e6
+
+
+@pytest.mark.realtime
+def test_auto_reruns_a_held_failure_once_at_the_same_scale_and_says_so(tmp_path,
+                                                                        record_realtime: Callable[..., None]) -> None:
+    """``run_realtime_auto(rerun_failed=True)``: a run that held its schedule and failed a verdict is run
+    once more at the same scale, the rerun is the result and is counted (``reruns``), the slower retries
+    are not; without it the held failure is the result. The judge adds a verdict that always fails."""
+    from canhil.runner.rtrun import MAX_TIME_SCALE, run_realtime_auto
+    from canhil.runner.scenario import RunConfig, Verdict, load_scenarios
+
+    scenario = load_scenarios()["pta_timeout"]
+
+    def judge(log: Any, config: RunConfig) -> tuple[list[Verdict], dict[str, float]]:
+        verdicts, metrics = scenario.judge(log, config)
+        return [*verdicts, Verdict("a verdict that always fails", 1.0, "<=", 0.0)], metrics
+
+    group = f"239.74.{100 + os.getpid() % 40}.{os.getpid() % 200 + 21}"
+    port = 41200 + os.getpid() % 20000
+    result, _, notes = run_realtime_auto(scenario, RunConfig(controller="smc"), tmp_path, interface="udp_multicast",
+                                         channel=group, bus_options=[f"port={port}"], judge=judge,
+                                         rerun_failed=True, duration_s=1.0, plot=False)
+    scale = result.metrics["time_scale"]
+    record_realtime(scale, int(result.metrics["time_scale_runs"]), result.metrics["schedule_held"] == 1.0, notes,
+                    reruns=int(result.metrics["reruns"]))
+    if result.metrics["schedule_held"] != 1.0:
+        assert scale == MAX_TIME_SCALE and result.metrics["reruns"] == 0.0
+        pytest.skip(f"schedule not held even at x{scale:g}: {notes[-1]}")
+    tries = json.loads((tmp_path / "realtime-time-scale.json").read_text())["tries"]
+    assert result.metrics["reruns"] == 1.0 and not result.passed
+    assert [t["rerun"] for t in tries][-2:] == [False, True]
+    assert tries[-1]["time_scale"] == tries[-2]["time_scale"] == scale and tries[-2]["kept_up"]
+    assert result.metrics["time_scale_runs"] == len(tries) - 1  # the rerun is not a slower retry
+    assert f"rerun once at x{scale:g}" in notes[-2] and "a verdict that always fails" in notes[-2]
+    assert notes[-1].endswith("(the rerun)")

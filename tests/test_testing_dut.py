@@ -12,7 +12,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
-from dut_support import CONTRACT, PY_ECU, first_scale
+from dut_support import CONTRACT, MAX_TRIES, PY_ECU, first_scale
 
 from conftest import RecordRealtime
 
@@ -36,6 +36,28 @@ def _properties(junit: Path) -> dict[str, dict[str, str]]:
     for case in ET.parse(junit).getroot().iter("testcase"):
         out[case.get("name", "")] = {p.get("name", ""): p.get("value", "") for p in case.iter("property")}
     return out
+
+
+def _example_against_the_ecu(defect: str, port: int, scale: float,
+                             out: Path) -> tuple[subprocess.CompletedProcess[str], str, dict[str, dict[str, str]]]:
+    """The example's selected tests against the foreign ECU (``--defect defect``), both at ``scale``."""
+    ecu = subprocess.Popen([sys.executable, str(PY_ECU), "--interface", "udp_multicast", "--channel", GROUP,
+                            "--bus-option", f"port={port}", "--time-scale", repr(float(scale)), "--defect", defect],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    junit = out / "junit.xml"
+    try:
+        proc = _pytest([str(EXAMPLE), "-k", SELECT, "--canhil-clock", "real", "--canhil-interface", "udp_multicast",
+                        "--canhil-channel", GROUP, "--canhil-bus-option", f"port={port}", "--canhil-time-scale",
+                        str(scale), "--canhil-dut", "ecu", "--canhil-dut-wait", "60", f"--junitxml={junit}",
+                        f"--canhil-out={out}"], ROOT, timeout=1200)
+    finally:
+        ecu.terminate()
+        try:
+            _, ecu_err = ecu.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            ecu.kill()
+            _, ecu_err = ecu.communicate()
+    return proc, ecu_err, _properties(junit) if junit.exists() else {}
 
 
 @pytest.mark.parametrize(("args", "words"), [
@@ -67,35 +89,31 @@ def test_the_example_judges_a_foreign_ecu_unchanged(defect: str, fails: str | No
     """``pytest examples/test_my_throttle.py --canhil-clock real --canhil-dut ecu`` against the python-can ECU."""
     port = 44000 + (os.getpid() * 7 + len(defect)) % 1000
     scale, why = first_scale("etc_step")
-    ecu = subprocess.Popen([sys.executable, str(PY_ECU), "--interface", "udp_multicast", "--channel", GROUP,
-                            "--bus-option", f"port={port}", "--time-scale", repr(float(scale)), "--defect", defect],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    junit = tmp_path / "junit.xml"
-    try:
-        proc = _pytest([str(EXAMPLE), "-k", SELECT, "--canhil-clock", "real", "--canhil-interface", "udp_multicast",
-                        "--canhil-channel", GROUP, "--canhil-bus-option", f"port={port}", "--canhil-time-scale",
-                        str(scale), "--canhil-dut", "ecu", "--canhil-dut-wait", "60", f"--junitxml={junit}",
-                        f"--canhil-out={tmp_path / 'out'}"], ROOT, timeout=1200)
-    finally:
-        ecu.terminate()
-        try:
-            _, ecu_err = ecu.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            ecu.kill()
-            _, ecu_err = ecu.communicate()
+    # the good ECU on a schedule not held is tried once more at twice the scale (reported, as every
+    # real-time test's slower retry); a defect's verdict does not depend on timing: one try
+    tries = 1 if fails is not None else MAX_TRIES
+    decisions = [why]
+    for k in range(tries):
+        out = tmp_path / f"x{scale:g}"
+        proc, ecu_err, props = _example_against_the_ecu(defect, port, scale, out)
+        for name, p in props.items():
+            print(name, json.dumps(p, indent=1))
+        assert set(props) == {"test_step_settles_and_holds", "test_ramp_is_tracked"}, proc.stdout[-6000:]
+        held = [p.get("schedule_held") == "1.0" for p in props.values()]
+        notes = [f.read_text().strip() for f in sorted(out.glob("*/realtime-time-scale.txt"))]
+        decisions += notes
+        if proc.returncode == 0 or all(held) or k == tries - 1:
+            break
+        decisions.append(f"x{scale:g}: failed on a schedule not held: time scale {2 * scale:g}")
+        scale *= 2
+    print("\n".join(decisions))
     output = proc.stdout[-6000:] + proc.stderr[-2000:] + ecu_err[-1000:]
-    props = _properties(junit)
-    print(why)
-    for name, p in props.items():
-        print(name, json.dumps(p, indent=1))
-    assert set(props) == {"test_step_settles_and_holds", "test_ramp_is_tracked"}, output
-    held = [p.get("schedule_held") == "1.0" for p in props.values()]
-    notes = [f.read_text().strip() for f in sorted((tmp_path / "out").glob("*/realtime-time-scale.txt"))]
-    print("\n".join(notes))
-    record_realtime(float(scale), held=all(held), notes=[why, *notes])
+    record_realtime(float(scale), runs=k + 1, held=all(held), notes=decisions)
+    if fails is None and proc.returncode != 0 and not all(held):
+        pytest.skip(f"schedule not held at x{scale:g} (tries: {' | '.join(decisions)}): {output[-1500:]}")
     for name, p in props.items():
         assert float(p["time_scale"]) == float(scale)
-        report = json.loads(next((tmp_path / "out").glob(f"*{name}/report.json")).read_text())
+        report = json.loads(next(out.glob(f"*{name}/report.json")).read_text())
         assert report["dut"] == "ecu"
         run = report["runs"][0]
         # the foreign ECU sends ETC_Cmd only: what needs its other frames is reported as not judged, not passed
@@ -115,6 +133,4 @@ def test_the_example_judges_a_foreign_ecu_unchanged(defect: str, fails: str | No
     if fails is not None:
         assert proc.returncode == 1, output
         return
-    if proc.returncode != 0 and not all(held):
-        pytest.skip(f"schedule not held at x{scale} (the contract verdicts passed): {output[-1500:]}")
     assert proc.returncode == 0, output

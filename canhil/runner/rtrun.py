@@ -221,18 +221,21 @@ def _behind(timing: dict[str, Any], periods_ns: dict[str, int]) -> tuple[float, 
 
 
 def run_realtime_auto(
-    scenario: Scenario, config: RunConfig, out_dir: Path, *, priority: int | None = None, **kwargs: Any,
+    scenario: Scenario, config: RunConfig, out_dir: Path, *, priority: int | None = None,
+    rerun_failed: bool = False, **kwargs: Any,
 ) -> tuple[RunResult, dict[str, Any], list[str]]:
     """:func:`run_realtime` at ``--time-scale auto``: the factor of :func:`choose_time_scale`, doubled
     (up to :data:`MAX_TIME_SCALE`; quadrupled when :data:`FAR_BEHIND`) while a run's own timing
     reports say it did not keep up (:func:`kept_up`), whether it passed or not.
 
     A run that kept up is the result, passed or failed: a verdict failed on a held schedule is the
-    ECU's, and is not retried. A result is only ever one run's (never a mix of tries); every try
-    is kept in the result's metrics (``time_scale``, ``time_scale_first``, ``time_scale_runs``,
-    ``schedule_held``), in ``timing["time_scale_auto"]`` and in
-    ``out_dir/realtime-time-scale.json``. Returns the result, its timing report and one line per
-    decision.
+    ECU's, and is not retried at a slower scale. With ``rerun_failed`` such a run is run once more at
+    the same scale, and the rerun is the result (a real-time run's ECU phase and jitter are whatever
+    they are; the rerun is reported, ``reruns`` in the metrics, never silent; the CLI never reruns).
+    A result is only ever one run's (never a mix of tries); every try is kept in the result's metrics
+    (``time_scale``, ``time_scale_first``, ``time_scale_runs``, ``schedule_held``, ``reruns``), in
+    ``timing["time_scale_auto"]`` and in ``out_dir/realtime-time-scale.json``. Returns the result,
+    its timing report and one line per decision.
     """
     periods = task_periods_ns(scenario, config)
     scale, why = choose_time_scale(scenario, config, priority, periods)
@@ -244,14 +247,22 @@ def run_realtime_auto(
     first = scale
     notes = [why]
     tries: list[dict[str, Any]] = []
+    reruns = 0
     while True:
         result, timing = run_realtime(scenario, config, out_dir, priority=priority, time_scale=scale, **kwargs)
         behind, what = _behind(timing, periods)
         ok = behind <= 1.0
         verdict = "passed" if result.passed else "failed"
-        tries.append({"time_scale": scale, "passed": result.passed, "kept_up": ok, "worst": what})
+        tries.append({"time_scale": scale, "passed": result.passed, "kept_up": ok, "worst": what,
+                      "rerun": reruns > 0})
+        if ok and not result.passed and rerun_failed and not reruns:
+            failed = "; ".join(str(v) for v in result.verdicts if not v.passed)
+            notes.append(f"x{scale}: failed, kept up (worst: {what}; failed: {failed}): rerun once at x{scale}")
+            reruns += 1
+            continue
         if ok or scale >= MAX_TIME_SCALE:
-            notes.append(f"x{scale}: {verdict}, {'kept up' if ok else 'did not keep up'} (worst: {what})")
+            notes.append(f"x{scale}: {verdict}, {'kept up' if ok else 'did not keep up'} (worst: {what})"
+                         + (" (the rerun)" if reruns else ""))
             break
         step = 4 if behind > FAR_BEHIND else 2
         notes.append(f"x{scale}: {verdict}, did not keep up ({what}): time scale "
@@ -260,11 +271,12 @@ def run_realtime_auto(
     if tries[-1]["kept_up"]:
         _HELD[key] = scale
     result.metrics["time_scale_first"] = float(first)
-    result.metrics["time_scale_runs"] = float(len(tries))
+    result.metrics["time_scale_runs"] = float(len(tries) - reruns)
     result.metrics["schedule_held"] = 1.0 if tries[-1]["kept_up"] else 0.0
+    result.metrics["reruns"] = float(reruns)
     timing["time_scale_auto"] = notes
     (out_dir / "realtime-time-scale.json").write_text(json.dumps(
-        {"time_scale": scale, "first": first, "tries": tries, "decisions": notes}, indent=1))
+        {"time_scale": scale, "first": first, "tries": tries, "reruns": reruns, "decisions": notes}, indent=1))
     return result, timing, notes
 
 

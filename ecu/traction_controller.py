@@ -203,6 +203,8 @@ class WheelForceEstimator:
         self.hold_untrusted = hold_untrusted
         self.inertia_uncertainty = inertia_uncertainty
         self.spin_inertia_uncertainty = 0.0
+        self.held_unfiltered = False
+        """See :attr:`unfiltered` (set by the controller from its gains)."""
         self.spinning = False
         self.inertia_trust_share = inertia_trust_share
         self.hold_follow_s = hold_follow_s
@@ -249,6 +251,7 @@ class WheelForceEstimator:
         self._shaft_force_prev = 0.0
         self.trusted = False
         self._force = 0.0
+        self._target = 0.0
         self.multiplier_slow.value = 1.0
 
     @property
@@ -258,7 +261,12 @@ class WheelForceEstimator:
 
     @property
     def unfiltered(self) -> float:
-        """The blend plus the vehicle-equation correction (before the output filter), N."""
+        """The estimate before the output filter, N: the blend plus the vehicle-equation
+        correction, and in a hold (with ``held_unfiltered``) what the output filter follows there
+        (the line fit), not the held blend (on ice at the rev limit the blend read ≈ 3.9 kN for the
+        true 440 N, so a controller comparing it saw no grip return on dry)."""
+        if self.holding and self.held_unfiltered:
+            return self._target
         return self.blend + self.vehicle_weight * self.bias
 
     @property
@@ -394,6 +402,7 @@ class WheelForceEstimator:
                     if self.holding and fit.count >= self.hold_fit_min:
                         v_fit = fit.value
                         target = self._hold_ratio * self.mass * (fit.slope + self.drag_per_mass * v_fit * v_fit)
+                self._target = target
                 self._force += self.output_gain * (target - self._force)
                 if (self.clamp_traction and wheel_speed_m_s is not None and vehicle_speed_m_s is not None
                         and wheel_speed_m_s > vehicle_speed_m_s and self._force < 0.0):
@@ -533,6 +542,9 @@ class TractionSmcGains:
     (a mass error learned against the torque route). Measured: median force-estimate error over
     those 51 runs 0.078 against 0.097, but 48 against 49 passed (a torque or radius error then
     passes into the fit), so off."""
+    held_unfiltered: bool = True
+    """In a hold the controller's unfiltered force is what the output filter follows (the line fit),
+    not the held blend (see :attr:`WheelForceEstimator.unfiltered`)."""
     hold_follow_s: float = 0.0
     """For this long after a hold starts the blend still follows the twist with the learned drift."""
     spin_inertia_uncertainty: float = 0.15
@@ -592,6 +604,14 @@ class TractionSmcGains:
     a car that cannot reach the new peak must not stay cut. traction_mu_jump, heavy cars with a
     weak engine (dry u* > 1): dry force ratio 0.926 → 0.951 (instance 40), 0.818 → 0.830
     (instance 2); the default vehicle 0.991 → 0.988. 0: off."""
+    grip_release_from_low: bool = True
+    """Measure ``grip_release`` from the lowest force since the intervention began, not from the
+    start of its reaching phase: a
+    spin on wet that u_min cannot stop runs on into ice (the force falls to ≈ 440 N) and then onto
+    dry, where the force rises twentyfold but never to 3× the wet force the phase started at, so the
+    knee found on wet (≈ 0.1, below the dry peak slip 0.17) ended the phase and the sliding phase
+    started from there (``traction_mu_jump`` instance 19: dry force ratio 0.944). Released, the knee
+    detector is re-armed and re-cuts above ``spin_slip`` with the knee placed there."""
     spin_gate: bool = True
     """Cut (enter the reaching phase, at the knee or above ``spin_slip``) only where the slow model
     (49) says full torque can still spin the wheel up: σ̇ = (Â + B̂)/V > 0 at u = 1, i.e. the
@@ -628,6 +648,26 @@ class TractionSmcGains:
     (traction_wet, instance 8: two such exits at slip 0.60 on the way up). Off (``canhil campaign
     traction_wet traction_mu_jump --instances 50 --param reach_exit_falling=0``): traction_wet 49
     of 50 either way, traction_mu_jump 47 instead of 48 (instance 2 fails)."""
+    equivalent_bias_tau_s: float = 0.0
+    """Time constant τ of the equivalent-control compensation of Â's error in the sliding phase,
+    (8), (9), (13): the mean of the switching term γ·Φ is what the slow model's σ̇·V = A + B·u
+    lacks, [γ·Φ]_eq = −(A − Â), so its integral c (ċ = γ·Φ/τ, held while the clipped multiplier
+    cannot move the slip the way Φ asks) is added to −Â. Without it a 500 N error of F̂ is
+    17 rad/s² of Â (b̄2 ≈ −0.034 per kg·m), four times M, and the slip stays wherever the bias
+    balances M (``traction_mu_jump`` instance 2: wet slip 0.05 with Φ = +1 for 0.2 s, the wet
+    peak at 0.13; 0.05 s lifts its wet force ratio 0.870 → 0.992, instance 23's 0.926 → 0.998).
+    Measured worse over the box, so off: ``canhil campaign traction_snow traction_wet
+    traction_mu_jump traction_dry --instances 50 --param equivalent_bias_tau_s=0.05`` (seed 0, with
+    the baselines) passes 25 / 41 / 46 / 50 against 49 / 50 / 48 / 50 with it off (24 / 36 / 35 / 50
+    without ``equivalent_bias_response``): on snow the integral pumps the slip across the narrow
+    peak (the slip-band verdict fails on 25 cars), on wet the multiplier chatters (activity, 7)."""
+    equivalent_bias_max: float = 20.0
+    """Bound on |c|, rad/s² (five times M)."""
+    equivalent_bias_response: float = 0.5
+    """c integrates only while the measured slip does not follow Φ: V·σ̇ along Φ (the slope of a
+    line fit of σ = w/V over ``accel_fit_tau_s``) below this share of γ. Where the slip moves as Φ
+    asks and the force still does not follow g(t) (the flat top of the curve: s crosses the bands
+    of Φ one after the other), there is no bias to learn (0: integrate always)."""
     release_s: float = 0.2
     release_share: float = 0.8
     release_slip: float = 0.5
@@ -692,6 +732,8 @@ class TractionSlidingModeController:
         self.full_share = LowPass(g.release_s, period_s)
         self.accel_fit = VehicleSlope(period_s, g.accel_fit_tau_s) if g.accel_fit_tau_s > 0.0 else None
         self.estimator.spin_inertia_uncertainty = g.spin_inertia_uncertainty
+        self.estimator.held_unfiltered = g.held_unfiltered
+        self.sigma_fit = VehicleSlope(period_s, max(g.accel_fit_tau_s, 0.05))
         self.reset()
 
     def reset(self) -> None:
@@ -705,6 +747,7 @@ class TractionSlidingModeController:
         self.slip = 0.0
         if self.accel_fit is not None:
             self.accel_fit.restart()
+        self.sigma_fit.restart()
         self._release()
 
     def _release(self) -> None:
@@ -720,6 +763,7 @@ class TractionSlidingModeController:
         self._anchor_force = 0.0
         self._knee_pending = False
         self.full_share.value = 0.0
+        self.eq_bias = 0.0
         # climb_rate is replaced every step by λ·(F^r − F̂); the value here only seeds it
         self.switch = PeriodicSwitchingOptimizer(1.0, 1.0, g.alpha_min_n, self.period_s, 0.0)
 
@@ -785,6 +829,7 @@ class TractionSlidingModeController:
         v = max(vehicle, g.min_speed_m_s) / self.radius
         if self.accel_fit is not None:
             self.accel_fit.update(vehicle)
+        self.sigma_fit.update(wheel / max(vehicle, g.min_speed_m_s))
         if self._first:
             self.slow_force.value = force
             self._first = False
@@ -794,6 +839,8 @@ class TractionSlidingModeController:
         slip = (wheel - vehicle) / wheel if wheel > vehicle and wheel > g.min_speed_m_s else 0.0
         self.slip = slip
         unfiltered = est.unfiltered
+        if self.intervening and g.grip_release_from_low and self.reach_start > 0.0:
+            self.reach_start = min(self.reach_start, max(unfiltered, g.reference_min_n))
         if (self.intervening and not self.reaching and g.grip_release_sliding and g.grip_release > 0.0
                 and self.reach_start > 0.0 and unfiltered > g.grip_release * self.reach_start):
             # the tire grips again while sliding (ice → dry): the spin is over
@@ -884,11 +931,22 @@ class TractionSlidingModeController:
 
     def _law(self, w: float, v: float, slow: float, force: float) -> float:
         """(51)–(55): u = B̂⁻¹·[−Â + γ·Φ(s)], clipped to [u_min, 1]."""
+        g = self.gains
         a_hat, b_hat = self._coefficients(w, v, slow)
         phi, gamma = self._switching(force, a_hat)
-        u = (-a_hat + gamma * phi) / b_hat if b_hat > 1e-6 else 1.0
+        u = (-a_hat + self.eq_bias + gamma * phi) / b_hat if b_hat > 1e-6 else 1.0
         self._anti_windup(u, phi)
-        return min(max(u, self.nominal.multiplier_min), 1.0)
+        u_min = self.nominal.multiplier_min
+        fit = self.sigma_fit
+        responding = (g.equivalent_bias_response > 0.0 and fit.count >= 3
+                      and phi * v * fit.slope >= g.equivalent_bias_response * gamma)
+        if (g.equivalent_bias_tau_s > 0.0 and not responding
+                and not (u >= 1.0 and phi > 0.0) and not (u <= u_min and phi < 0.0)):
+            # (8), (9), (13): the integral of the switching term is the equivalent control of Â's error
+            lim = g.equivalent_bias_max
+            self.eq_bias = min(max(self.eq_bias + gamma * phi * self.period_s / g.equivalent_bias_tau_s,
+                                   -lim), lim)
+        return min(max(u, u_min), 1.0)
 
 
 @dataclass(frozen=True)

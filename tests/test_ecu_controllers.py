@@ -370,6 +370,50 @@ def test_traction_force_estimate_follows_a_surface_jump() -> None:
         assert float(np.sqrt(np.mean(err**2))) < 0.15, (start, end)
 
 
+class _ScriptedEstimator:
+    """A stand-in for :class:`~ecu.traction_controller.WheelForceEstimator` that reports a scripted
+    force (the controller's supervision alone under test)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.value = 0.0
+        self.spinning = False
+
+    def update(self, *args: Any) -> float:
+        return self.value
+
+    force = property(lambda self: self.value)
+    unfiltered = property(lambda self: self.value)
+    torque = property(lambda self: 200.0)
+
+    def applied(self, *args: Any) -> None:
+        pass
+
+    def restart_fit(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("from_low", [True, False])
+def test_traction_smc_releases_when_the_tire_grips_after_ice(from_low: bool) -> None:
+    """wet → ice → dry with a spin u_min cannot stop: the intervention that began on wet (knee 0.1)
+    ends when the force rises 3× above its ice level (``grip_release_from_low``), not only 3× above
+    the wet force it began at; the knee detector is re-armed and re-cuts above ``spin_slip``."""
+    gains = replace(TractionSmcGains(), grip_release_from_low=from_low)
+    ctl = TractionSlidingModeController(NOMINAL, gains=gains, torque_map=ECU_MAP)
+    est = ctl.estimator = _ScriptedEstimator(ctl.estimator)  # type: ignore[assignment]
+    est.value = 6000.0
+    ctl.step(3000.0, 35.0, 40.0, 36.0)
+    ctl.intervening = ctl.reaching = True
+    ctl.knee_slip, ctl.reach_start, ctl.reach_peak, ctl.reach_peak_slip = 0.1, 6000.0, 6000.0, 0.4
+    for force in [440.0] * 20 + [9000.0] * 3:
+        est.value = force
+        ctl.step(6500.0, 35.0, 100.0, 55.0)  # slip 0.45 at the rev limit
+    if from_low:
+        assert ctl.knee_slip == gains.spin_slip  # released and re-cut with the knee re-armed
+    else:
+        assert ctl.knee_slip == 0.1 and ctl.reaching  # still the wet phase
+
+
 def test_optimal_dofsac_moves_its_threshold_on_snow() -> None:
     """§3.3 (56): on snow the force-maximizing threshold is far below the dry-tuned one."""
     ctl = OptimalDofsacController(NOMINAL, torque_map=ECU_MAP)

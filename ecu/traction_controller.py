@@ -596,6 +596,14 @@ class TractionSmcGains:
     ``canhil campaign traction_dry --instances 50``: a "knee" at 0.11 s from a slip of 0.007 to 0.030
     in two samples, the true rise 0.005, the true slope 3× the threshold; the car then stayed cut,
     mean multiplier 0.953). A real knee costs one period more."""
+    knee_slide_rate: float = 2.0
+    """At a knee (below ``spin_slip``) skip the reaching phase and start the law at once where the
+    slip creeps over the flat top of the curve: it rises slower than this many M (V·σ̇, the slope
+    of a line fit of σ = w/V over ``accel_fit_tau_s``, below ``knee_slide_rate``·M) and the force
+    has not fallen over the knee test's slip rise (beyond the peak a reaching phase is still
+    wanted). ``traction_snow`` seed 0 instance 27: 0.037 → 0.057 in 0.9 s at u = 1, the peak at
+    0.06: u_min pulled the slip back to 0.03 (force ratio 0.993 against the DOFSAC's 0.995).
+    0: off."""
     spin_slip: float = 0.25
     """Intervene above this slip in any case (a spinning wheel)."""
     grip_release: float = 3.0
@@ -761,6 +769,7 @@ class TractionSlidingModeController:
         self.reach_start = 0.0
         self._anchor_slip = math.inf
         self._anchor_force = 0.0
+        self.knee_slope = -math.inf
         self._knee_pending = False
         self.full_share.value = 0.0
         self.eq_bias = 0.0
@@ -807,6 +816,7 @@ class TractionSlidingModeController:
                 self._knee_pending = True
                 return False
             self._knee_pending = False
+            self.knee_slope = slope
             self._anchor_slip, self._anchor_force = slip, force
             self.knee_slip = max(anchor, slip - g.knee_backoff_slip) if g.knee_backoff_slip > 0.0 else anchor
             return True
@@ -865,10 +875,19 @@ class TractionSlidingModeController:
               and (not g.spin_gate or self._can_spin(w, v, unfiltered if slip >= g.spin_slip
                                                       or not g.spin_gate_knee_slow else slow))):
             # past the knee (spinning up): reach back with the whole authority, then slide
-            self.intervening = self.reaching = True
+            fit = self.sigma_fit
+            creeping = (g.knee_slide_rate > 0.0 and not self.intervening and slip < g.spin_slip
+                        and fit.count >= 3 and v * fit.slope < g.knee_slide_rate * g.switching_gain
+                        and self.knee_slope >= 0.0)
+            self.intervening = True
+            self.reaching = not creeping
             self.reach_peak, self.reach_peak_slip = unfiltered, slip
             self.reach_start = max(unfiltered, g.reference_min_n)
-            if g.restart_fit_on_reach:
+            if creeping:
+                # the slip creeps over the knee (the flat top of the curve): the law alone holds
+                # it there; u_min would pull it back below the peak
+                self.switch = PeriodicSwitchingOptimizer(1.0, 1.0, g.alpha_min_n, self.period_s, 0.0)
+            elif g.restart_fit_on_reach:
                 est.restart_fit()
         if self.reaching:
             u = nom.multiplier_min

@@ -414,6 +414,25 @@ def test_traction_smc_releases_when_the_tire_grips_after_ice(from_low: bool) -> 
         assert ctl.knee_slip == 0.1 and ctl.reaching  # still the wet phase
 
 
+@pytest.mark.parametrize("creep", [True, False])
+def test_traction_smc_slides_without_reaching_where_the_slip_creeps_over_the_knee(creep: bool) -> None:
+    """A slip that creeps over the flat top of the curve (0.03 → 0.06 in 1.5 s, the force no longer
+    rising: a knee) starts the law at once (``knee_slide_rate``), not the reaching phase at u_min that
+    would pull it back below the peak; a spin-up (1 /s since the start, the line fit's 0.1 s memory
+    full of it) still reaches."""
+    ctl = TractionSlidingModeController(NOMINAL, torque_map=ECU_MAP)
+    est = ctl.estimator = _ScriptedEstimator(ctl.estimator)  # type: ignore[assignment]
+    est.value = 2000.0
+    vehicle = 20.0
+    for k in range(200):
+        slip = 0.03 + 0.0002 * max(0, k - 30) if creep else min(0.01 * k, 0.2)
+        ctl.step(2500.0, 12.0, vehicle / (1.0 - slip), vehicle)
+        if ctl.intervening:
+            break
+    assert ctl.intervening
+    assert ctl.reaching is not creep
+
+
 def test_optimal_dofsac_moves_its_threshold_on_snow() -> None:
     """§3.3 (56): on snow the force-maximizing threshold is far below the dry-tuned one."""
     ctl = OptimalDofsacController(NOMINAL, torque_map=ECU_MAP)

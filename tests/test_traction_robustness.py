@@ -176,11 +176,13 @@ def test_knee_confirmation_ignores_a_slip_spike_in_the_tip_in(tmp_path: Path) ->
     0.030, the true slip 0.016 to 0.021) during the tip-in read as a bent curve. Confirmed on the next
     sample, the knee is not taken and the SMC equals no control; unconfirmed it cuts and stays cut (unless
     ``grip_release_from_low`` ends the cut once the force has risen 3× above the tip-in's: mean
-    multiplier 0.992 with it, 0.959 without)."""
+    multiplier 0.992 with it, 0.959 without; or ``knee_slide_rate`` reads the spike's two samples as a
+    creeping slip and starts the law, which lets go: 1.0)."""
     vehicle = TRACTION_BOX.sample(50, 0)[31]
     confirmed = run("traction_dry", vehicle, tmp_path / "confirmed", seed=31)
     unconfirmed = run("traction_dry", vehicle, tmp_path / "unconfirmed",
-                      params={"knee_confirm": 0.0, "grip_release_from_low": 0.0}, seed=31)
+                      params={"knee_confirm": 0.0, "grip_release_from_low": 0.0, "knee_slide_rate": 0.0},
+                      seed=31)
     none = run("traction_dry", vehicle, tmp_path / "none", controller="none", seed=31)
     assert confirmed.metrics["multiplier_mean"] == 1.0
     assert confirmed.metrics["force_ratio"] == pytest.approx(none.metrics["force_ratio"], abs=1e-3)

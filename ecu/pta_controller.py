@@ -240,6 +240,15 @@ class PtaSmcGains:
     plate that a pulse pair had left 1° off for a stroke end and chased it with pulse after pulse
     (pta_step campaigns of seeds 0 and 1, 100 instances, with ``rest_wait`` 3: off 71 passed, 1.0
     71, 1.25 72, 1.5 74, 2 73, 3 42; with ``rest_wait`` 6: off 70, 1.0 71, 1.5 75, 2 68). 0: off."""
+    pair_retry: bool = True
+    """At rest, once a pulse pair has been tried at the current setpoint, another pair only while the
+    rest is beyond the steady-error requirement (``limit_deg``); within it, single pulses or HOLD. A
+    pair nets the difference of two jumps each known only within the model error (at 30 deg about
+    +3.4 and -3.0 deg, nominal), so a rest that a pair left off needs a correction again because the
+    pair missed, and the same model misses again: the retries were the *valve switching rate at the
+    held setpoint* failures (each pair three switches). pta_step campaigns (50 instances): seed 0
+    37 -> 39 passed, seed 1 38 -> 38, seed 2 31 -> 32, none lost (a threshold of 0.8 or 0.9 deg: no
+    change, 1.1: 107 of 150, 1.2: 105, 1.5: 94)."""
     pulse_gain_bounds: tuple[float, float] = (0.6, 1.6)
     """Bounds of a measured pulse gain (ω² ±32 %, a_h ±32 %: 0.57–1.75 at the box's corners)."""
     """Fraction by which the correcting pulse's jump may differ from the nominal model's (ω² and
@@ -395,6 +404,8 @@ class PtaSlidingModeController(_FilteredValveLoop):
         self._rest_samples: list[float] = []
         self._rest_all: list[float] = []
         self._guard = False
+        self._paired = False
+        self._best_plan = 0
         self._guard_target = math.nan
         self._hold_periods = 0
         self.leak_estimate = self.nominal.hold_leak_per_s
@@ -497,13 +508,27 @@ class PtaSlidingModeController(_FilteredValveLoop):
                     add(HOLD, pulse, 2, n, 0)
         return plans
 
-    def _plan(self, angle: float, rate: float, target: float, over: float = 0.0) -> str:
+    def _plan(self, angle: float, rate: float, target: float, over: float = 0.0,
+              pairs: bool = True) -> str:
         """The first valve of the plan with the smallest worst-case rest error plus switch cost.
 
         The state is first carried over the command delay with the valve still applied. A
         plan's worst-case error is |r − target| + u·Σ|J_i|, J_i the rest-angle jump of each
         of its pulses (every pulse's effect is uncertain by the fraction u,
-        ``model_uncertainty``): the worst-case analysis of §5 applied to a finite plan."""
+        ``model_uncertainty``): the worst-case analysis of §5 applied to a finite plan.
+
+        Parameters
+        ----------
+        angle, rate
+            State (deg, deg/s).
+        target
+            Rest angle aimed at, deg.
+        over
+            0 for the stroke plans; the rest law's ``tolerance_weight`` (its plans, with the
+            measured pulse gains, ``rest_uncertainty`` and the tolerance and limit weights).
+        pairs
+            False: leave out the plans with a counter-pulse (``pair_retry``).
+        """
         current = self.valve
         f00, f01, f10, f11, c0, c1 = self._split[current][0]
         angle, rate = f00 * angle + f01 * rate + c0, f10 * angle + f11 * rate + c1
@@ -526,6 +551,7 @@ class PtaSlidingModeController(_FilteredValveLoop):
         best_valve = HOLD
         best = math.inf
         best_by_first = [math.inf, math.inf, math.inf]
+        best_i = 0
         i = 0
         for first, p, q, c, extra, parent in (self._rest_plans if over > 0.0 else self._plans):
             r = p * angle + q * rate + c
@@ -537,6 +563,8 @@ class PtaSlidingModeController(_FilteredValveLoop):
                 if parent:
                     worst_error += u * abs(r_parent - rests[0])
             cost = worst_error + extra
+            if not pairs and parent:
+                cost = math.inf
             if worst_error > tol:
                 cost += over * (worst_error - tol)
                 if over > 0.0 and worst_error > limit:
@@ -547,8 +575,9 @@ class PtaSlidingModeController(_FilteredValveLoop):
             if cost < best_by_first[slot]:
                 best_by_first[slot] = cost
             if cost < best - 1e-9:
-                best, best_valve = cost, first
+                best, best_valve, best_i = cost, first, i
             i += 1
+        self._best_plan = best_i
         margin = min(x for x in best_by_first if x > best) - best if max(best_by_first) > best else 0.0
         self._last_plan = (current, target, angle, rate, margin, best_valve)
         return best_valve
@@ -647,6 +676,7 @@ class PtaSlidingModeController(_FilteredValveLoop):
         if target != self._guard_target:
             self._guard_target = target
             self._guard = False
+            self._paired = False
         rest = self._rest_valve(angle_deg, rate, target, e) if g.rest_law else ""
         if rest:
             valve = rest
@@ -753,8 +783,10 @@ class PtaSlidingModeController(_FilteredValveLoop):
         if abs(error) < g.rest_z * sigma / math.sqrt(n):
             return HOLD
         if g.plans:
-            valve = self._plan(now, 0.0, aim, g.tolerance_weight)
+            pairs = not (g.pair_retry and self._paired and -g.limit_deg < error < g.limit_deg)
+            valve = self._plan(now, 0.0, aim, g.tolerance_weight, pairs)
             if valve != HOLD:
+                self._paired = self._paired or self._rest_plans[self._best_plan][5] != 0
                 self._guard = g.guard_deg > 0.0
             if g.learn_pulse and valve != HOLD:
                 index = 0 if valve == VACUUM else 1

@@ -542,3 +542,28 @@ def test_pta_rest_law_measures_the_pulse_gain() -> None:
     assert abs(ctl.pulse_gain[1] / true_ratio - 1.0) < 0.1
     assert ctl.pulse_gain[0] == 1.0
     assert ctl._rest_plans is not ctl._plans
+
+
+def test_pta_rest_law_retries_no_pair_within_the_limit() -> None:
+    """``pair_retry``: once a pulse pair was tried at the setpoint, the rest law corrects a rest within
+    the 1 deg requirement with a single pulse or not at all, never with another pair. At 30 deg, 0.9 deg
+    low, the free choice is a VENT/VACUUM pair (no single 10 ms pulse lands within 1 deg there)."""
+    from ecu.pta_controller import HOLD, VENT
+
+    ctl = PtaSlidingModeController()
+    w = ctl.gains.tolerance_weight
+    assert ctl._plan(29.1, 0.0, 30.0, w) == VENT
+    assert ctl._rest_plans[ctl._best_plan][5] != 0
+    assert ctl._plan(29.1, 0.0, 30.0, w, pairs=False) == HOLD
+
+    def rest_law(paired: bool, angle: float) -> str:
+        ctl = PtaSlidingModeController()
+        ctl._paired = paired
+        ctl._hold_periods = ctl.gains.rest_wait
+        for _ in range(ctl.gains.rest_min):
+            valve = ctl._rest_valve(angle, 0.0, 30.0, angle - 30.0)
+        return valve
+
+    assert rest_law(False, 29.1) == VENT
+    assert rest_law(True, 29.1) == HOLD
+    assert rest_law(True, 28.8) == VENT  # beyond the requirement: a pair again

@@ -249,6 +249,15 @@ class PtaSmcGains:
     held setpoint* failures (each pair three switches). pta_step campaigns (50 instances): seed 0
     37 -> 39 passed, seed 1 38 -> 38, seed 2 31 -> 32, none lost (a threshold of 0.8 or 0.9 deg: no
     change, 1.1: 107 of 150, 1.2: 105, 1.5: 94)."""
+    commit_wait: bool = True
+    """Carry out the wait of a plan that coasts before its pulse (HOLD for w periods, then the pulse):
+    its pulse is due w periods later and comes then unless a plan without a wait (or HOLD forever)
+    wins meanwhile, instead of the wait being planned anew each period (the receding horizon put off
+    the pulse of a stroke stopped 2 deg short for 0.25 s: while the plate coasts up on VACUUM the pulse
+    is weaker a period later, so waiting always looked better, until the rest law corrected it at rest
+    and the step settled 1 ms late on the default vehicle, seed 2). pta_step campaigns (50 instances,
+    with ``pair_retry``): seeds 0-2 39, 40, 32 passed against 39, 38, 32 (settle time; a little more
+    valve switching on 5 instances)."""
     pulse_gain_bounds: tuple[float, float] = (0.6, 1.6)
     """Bounds of a measured pulse gain (ω² ±32 %, a_h ±32 %: 0.57–1.75 at the box's corners)."""
     """Fraction by which the correcting pulse's jump may differ from the nominal model's (ω² and
@@ -406,6 +415,7 @@ class PtaSlidingModeController(_FilteredValveLoop):
         self._guard = False
         self._paired = False
         self._best_plan = 0
+        self._due: tuple[str, int] = (HOLD, 0)
         self._guard_target = math.nan
         self._hold_periods = 0
         self.leak_estimate = self.nominal.hold_leak_per_s
@@ -426,6 +436,10 @@ class PtaSlidingModeController(_FilteredValveLoop):
         models = self.filter.discrete
         plans = self._plan_table(models)
         self._plans = plans
+        seqs = self._plan_sequences()
+        self._plan_waits = [sum(1 for v in q if v == HOLD) if q and q[0] == HOLD else 0
+                            for q in seqs]
+        self._plan_pulse = [next((v for v in q if v != HOLD), HOLD) for q in seqs]
         self._rests = [0.0] * len(plans)
         self._jumps = self._jump_table(models)
         # |Δcost| of any plan <= slope·(|Δθ| + |Δθ̇|), slope (1 + 4u)·max(|p|, |q|) (taken twice)
@@ -452,6 +466,22 @@ class PtaSlidingModeController(_FilteredValveLoop):
                                   n.vent_target_deg, T)
         self._rest_plans = self._plan_table(models)
         self._rest_jumps = self._jump_table(models)
+
+    def _plan_sequences(self) -> list[tuple[str, ...]]:
+        """The valve sequence of each plan of :meth:`_plan_table`, in its order (HOLD after it)."""
+        g = self.gains
+        pmax, gmax = int(g.pulse_max), int(g.gap_max)
+        seqs: list[tuple[str, ...]] = [()]
+        for valve, other in ((VACUUM, VENT), (VENT, VACUUM)):
+            for n in range(1, pmax + 1):
+                seqs.append((valve,) * n)
+                for gap in range(gmax + 1):
+                    for n2 in range(1, pmax + 1):
+                        seqs.append((valve,) * n + (HOLD,) * gap + (other,) * n2)
+            for wait in range(1, gmax + 1):
+                for n in range(1, pmax + 1):
+                    seqs.append((HOLD,) * wait + (valve,) * n)
+        return seqs
 
     def _jump_table(self, models: dict[str, tuple[float, ...]]) -> list[tuple[float, float]]:
         """Rest-angle jump of one pulse from rest at x, J(x) = slope·x + offset (exact, affine),
@@ -678,6 +708,8 @@ class PtaSlidingModeController(_FilteredValveLoop):
             self._guard = False
             self._paired = False
         rest = self._rest_valve(angle_deg, rate, target, e) if g.rest_law else ""
+        due = self._due
+        self._due = (HOLD, 0)
         if rest:
             valve = rest
         elif -g.settle_band_deg < e < g.settle_band_deg and -g.settle_rate < rate < g.settle_rate:
@@ -687,6 +719,8 @@ class PtaSlidingModeController(_FilteredValveLoop):
                 valve = HOLD
             else:
                 valve = self._plan(angle, rate, target)
+                if g.commit_wait:
+                    valve = self._commit(valve, due)
         elif g.predictive:
             valve = HOLD
             best = abs(self._predicted_surface(HOLD, angle, rate, target)) - g.hold_preference
@@ -744,6 +778,30 @@ class PtaSlidingModeController(_FilteredValveLoop):
         self._leak_sum += info * slope / lever
         prior = 1.0 / g.leak_sigma**2
         self.leak_estimate = (prior * self.nominal.hold_leak_per_s + self._leak_sum) / (prior + self._leak_info)
+
+    def _commit(self, valve: str, pending: tuple[str, int]) -> str:
+        """``commit_wait``: the valve to apply when the stroke plans chose ``valve``.
+
+        When the cheapest plan waits w periods before its pulse, the pulse is due in w periods; a due
+        pulse of the same valve left from the last period counts down instead of restarting, and is
+        applied when it falls due (the rest of that plan: the pulse, then HOLD, §5's plan of a
+        finite valve sequence carried out). ``pending`` is the last period's due pulse (valve,
+        periods left), (HOLD, 0) when there was none.
+        """
+        i = self._best_plan
+        wait = self._plan_waits[i] if valve == HOLD and i else 0
+        if not wait:
+            return valve
+        pulse = self._plan_pulse[i]
+        due_valve, due = pending
+        if due_valve == pulse:
+            due -= 1
+            if due <= 0:
+                return pulse
+            self._due = (pulse, min(due, wait))
+        else:
+            self._due = (pulse, wait)
+        return HOLD
 
     def _rest_valve(self, angle_deg: float, rate: float, target: float, e: float) -> str:
         """The rest law (``rest_law``): "" when it does not apply, else the valve state."""

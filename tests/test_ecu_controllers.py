@@ -567,3 +567,43 @@ def test_pta_rest_law_retries_no_pair_within_the_limit() -> None:
     assert rest_law(False, 29.1) == VENT
     assert rest_law(True, 29.1) == HOLD
     assert rest_law(True, 28.8) == VENT  # beyond the requirement: a pair again
+
+
+def test_pta_plan_sequences_match_the_plan_table() -> None:
+    """The valve sequence of each plan (``_plan_sequences``) is the one the table was built from: same
+    first valve, a parent (a counter-pulse) exactly when both valves open, and the number of
+    periods the rest-angle jump of one pulse predicts."""
+    from ecu.pta_controller import HOLD, VACUUM, VENT
+
+    ctl = PtaSlidingModeController()
+    seqs = ctl._plan_sequences()
+    assert len(seqs) == len(ctl._plans) == 201
+    for seq, (first, *_, parent) in zip(seqs, ctl._plans, strict=True):
+        assert first == (seq[0] if seq else HOLD)
+        assert (parent != 0) == (VACUUM in seq and VENT in seq)
+    # one 10 ms pulse from rest: the plan's rest angle is the jump table's
+    i = seqs.index((VENT,))
+    _, p, q, c, _, _ = ctl._plans[i]
+    slope, offset = ctl._jumps[1]
+    assert p * 40.0 + c - 40.0 == pytest.approx(slope * 40.0 + offset)
+
+
+def test_pta_commit_wait_carries_out_the_wait() -> None:
+    """``commit_wait``: a plan that waits w periods before its pulse is chosen anew each period; the
+    pulse still comes w periods after the first such choice (not put off period after period)."""
+    from ecu.pta_controller import HOLD, VACUUM
+
+    ctl = PtaSlidingModeController()
+    i = ctl._plan_sequences().index((HOLD, HOLD, VACUUM))
+    ctl._best_plan = i
+    assert ctl._plan_waits[i] == 2 and ctl._plan_pulse[i] == VACUUM
+    pending = (HOLD, 0)
+    out = []
+    for _ in range(3):
+        ctl._due = (HOLD, 0)
+        out.append(ctl._commit(HOLD, pending))
+        pending = ctl._due
+    assert out == [HOLD, HOLD, VACUUM]
+    # a plan without a wait stands as chosen
+    ctl._best_plan = 0
+    assert ctl._commit(HOLD, (VACUUM, 1)) == HOLD

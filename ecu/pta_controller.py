@@ -240,6 +240,24 @@ class PtaSmcGains:
     plate that a pulse pair had left 1° off for a stroke end and chased it with pulse after pulse
     (pta_step campaigns of seeds 0 and 1, 100 instances, with ``rest_wait`` 3: off 71 passed, 1.0
     71, 1.25 72, 1.5 74, 2 73, 3 42; with ``rest_wait`` 6: off 70, 1.0 71, 1.5 75, 2 68). 0: off."""
+    pair_retry: bool = True
+    """At rest, once a pulse pair has been tried at the current setpoint, another pair only while the
+    rest is beyond the steady-error requirement (``limit_deg``); within it, single pulses or HOLD. A
+    pair nets the difference of two jumps each known only within the model error (at 30 deg about
+    +3.4 and -3.0 deg, nominal), so a rest that a pair left off needs a correction again because the
+    pair missed, and the same model misses again: the retries were the *valve switching rate at the
+    held setpoint* failures (each pair three switches). pta_step campaigns (50 instances): seed 0
+    37 -> 39 passed, seed 1 38 -> 38, seed 2 31 -> 32, none lost (a threshold of 0.8 or 0.9 deg: no
+    change, 1.1: 107 of 150, 1.2: 105, 1.5: 94)."""
+    commit_wait: bool = True
+    """Carry out the wait of a plan that coasts before its pulse (HOLD for w periods, then the pulse):
+    its pulse is due w periods later and comes then unless a plan without a wait (or HOLD forever)
+    wins meanwhile, instead of the wait being planned anew each period (the receding horizon put off
+    the pulse of a stroke stopped 2 deg short for 0.25 s: while the plate coasts up on VACUUM the pulse
+    is weaker a period later, so waiting always looked better, until the rest law corrected it at rest
+    and the step settled 1 ms late on the default vehicle, seed 2). pta_step campaigns (50 instances,
+    with ``pair_retry``): seeds 0-2 39, 40, 32 passed against 39, 38, 32 (settle time; a little more
+    valve switching on 5 instances)."""
     pulse_gain_bounds: tuple[float, float] = (0.6, 1.6)
     """Bounds of a measured pulse gain (ω² ±32 %, a_h ±32 %: 0.57–1.75 at the box's corners)."""
     """Fraction by which the correcting pulse's jump may differ from the nominal model's (ω² and
@@ -395,6 +413,9 @@ class PtaSlidingModeController(_FilteredValveLoop):
         self._rest_samples: list[float] = []
         self._rest_all: list[float] = []
         self._guard = False
+        self._paired = False
+        self._best_plan = 0
+        self._due: tuple[str, int] = (HOLD, 0)
         self._guard_target = math.nan
         self._hold_periods = 0
         self.leak_estimate = self.nominal.hold_leak_per_s
@@ -415,6 +436,10 @@ class PtaSlidingModeController(_FilteredValveLoop):
         models = self.filter.discrete
         plans = self._plan_table(models)
         self._plans = plans
+        seqs = self._plan_sequences()
+        self._plan_waits = [sum(1 for v in q if v == HOLD) if q and q[0] == HOLD else 0
+                            for q in seqs]
+        self._plan_pulse = [next((v for v in q if v != HOLD), HOLD) for q in seqs]
         self._rests = [0.0] * len(plans)
         self._jumps = self._jump_table(models)
         # |Δcost| of any plan <= slope·(|Δθ| + |Δθ̇|), slope (1 + 4u)·max(|p|, |q|) (taken twice)
@@ -441,6 +466,22 @@ class PtaSlidingModeController(_FilteredValveLoop):
                                   n.vent_target_deg, T)
         self._rest_plans = self._plan_table(models)
         self._rest_jumps = self._jump_table(models)
+
+    def _plan_sequences(self) -> list[tuple[str, ...]]:
+        """The valve sequence of each plan of :meth:`_plan_table`, in its order (HOLD after it)."""
+        g = self.gains
+        pmax, gmax = int(g.pulse_max), int(g.gap_max)
+        seqs: list[tuple[str, ...]] = [()]
+        for valve, other in ((VACUUM, VENT), (VENT, VACUUM)):
+            for n in range(1, pmax + 1):
+                seqs.append((valve,) * n)
+                for gap in range(gmax + 1):
+                    for n2 in range(1, pmax + 1):
+                        seqs.append((valve,) * n + (HOLD,) * gap + (other,) * n2)
+            for wait in range(1, gmax + 1):
+                for n in range(1, pmax + 1):
+                    seqs.append((HOLD,) * wait + (valve,) * n)
+        return seqs
 
     def _jump_table(self, models: dict[str, tuple[float, ...]]) -> list[tuple[float, float]]:
         """Rest-angle jump of one pulse from rest at x, J(x) = slope·x + offset (exact, affine),
@@ -497,13 +538,27 @@ class PtaSlidingModeController(_FilteredValveLoop):
                     add(HOLD, pulse, 2, n, 0)
         return plans
 
-    def _plan(self, angle: float, rate: float, target: float, over: float = 0.0) -> str:
+    def _plan(self, angle: float, rate: float, target: float, over: float = 0.0,
+              pairs: bool = True) -> str:
         """The first valve of the plan with the smallest worst-case rest error plus switch cost.
 
         The state is first carried over the command delay with the valve still applied. A
         plan's worst-case error is |r − target| + u·Σ|J_i|, J_i the rest-angle jump of each
         of its pulses (every pulse's effect is uncertain by the fraction u,
-        ``model_uncertainty``): the worst-case analysis of §5 applied to a finite plan."""
+        ``model_uncertainty``): the worst-case analysis of §5 applied to a finite plan.
+
+        Parameters
+        ----------
+        angle, rate
+            State (deg, deg/s).
+        target
+            Rest angle aimed at, deg.
+        over
+            0 for the stroke plans; the rest law's ``tolerance_weight`` (its plans, with the
+            measured pulse gains, ``rest_uncertainty`` and the tolerance and limit weights).
+        pairs
+            False: leave out the plans with a counter-pulse (``pair_retry``).
+        """
         current = self.valve
         f00, f01, f10, f11, c0, c1 = self._split[current][0]
         angle, rate = f00 * angle + f01 * rate + c0, f10 * angle + f11 * rate + c1
@@ -526,6 +581,7 @@ class PtaSlidingModeController(_FilteredValveLoop):
         best_valve = HOLD
         best = math.inf
         best_by_first = [math.inf, math.inf, math.inf]
+        best_i = 0
         i = 0
         for first, p, q, c, extra, parent in (self._rest_plans if over > 0.0 else self._plans):
             r = p * angle + q * rate + c
@@ -537,6 +593,8 @@ class PtaSlidingModeController(_FilteredValveLoop):
                 if parent:
                     worst_error += u * abs(r_parent - rests[0])
             cost = worst_error + extra
+            if not pairs and parent:
+                cost = math.inf
             if worst_error > tol:
                 cost += over * (worst_error - tol)
                 if over > 0.0 and worst_error > limit:
@@ -547,8 +605,9 @@ class PtaSlidingModeController(_FilteredValveLoop):
             if cost < best_by_first[slot]:
                 best_by_first[slot] = cost
             if cost < best - 1e-9:
-                best, best_valve = cost, first
+                best, best_valve, best_i = cost, first, i
             i += 1
+        self._best_plan = best_i
         margin = min(x for x in best_by_first if x > best) - best if max(best_by_first) > best else 0.0
         self._last_plan = (current, target, angle, rate, margin, best_valve)
         return best_valve
@@ -647,7 +706,10 @@ class PtaSlidingModeController(_FilteredValveLoop):
         if target != self._guard_target:
             self._guard_target = target
             self._guard = False
+            self._paired = False
         rest = self._rest_valve(angle_deg, rate, target, e) if g.rest_law else ""
+        due = self._due
+        self._due = (HOLD, 0)
         if rest:
             valve = rest
         elif -g.settle_band_deg < e < g.settle_band_deg and -g.settle_rate < rate < g.settle_rate:
@@ -657,6 +719,8 @@ class PtaSlidingModeController(_FilteredValveLoop):
                 valve = HOLD
             else:
                 valve = self._plan(angle, rate, target)
+                if g.commit_wait:
+                    valve = self._commit(valve, due)
         elif g.predictive:
             valve = HOLD
             best = abs(self._predicted_surface(HOLD, angle, rate, target)) - g.hold_preference
@@ -715,6 +779,30 @@ class PtaSlidingModeController(_FilteredValveLoop):
         prior = 1.0 / g.leak_sigma**2
         self.leak_estimate = (prior * self.nominal.hold_leak_per_s + self._leak_sum) / (prior + self._leak_info)
 
+    def _commit(self, valve: str, pending: tuple[str, int]) -> str:
+        """``commit_wait``: the valve to apply when the stroke plans chose ``valve``.
+
+        When the cheapest plan waits w periods before its pulse, the pulse is due in w periods; a due
+        pulse of the same valve left from the last period counts down instead of restarting, and is
+        applied when it falls due (the rest of that plan: the pulse, then HOLD, §5's plan of a
+        finite valve sequence carried out). ``pending`` is the last period's due pulse (valve,
+        periods left), (HOLD, 0) when there was none.
+        """
+        i = self._best_plan
+        wait = self._plan_waits[i] if valve == HOLD and i else 0
+        if not wait:
+            return valve
+        pulse = self._plan_pulse[i]
+        due_valve, due = pending
+        if due_valve == pulse:
+            due -= 1
+            if due <= 0:
+                return pulse
+            self._due = (pulse, min(due, wait))
+        else:
+            self._due = (pulse, wait)
+        return HOLD
+
     def _rest_valve(self, angle_deg: float, rate: float, target: float, e: float) -> str:
         """The rest law (``rest_law``): "" when it does not apply, else the valve state."""
         g = self.gains
@@ -753,8 +841,10 @@ class PtaSlidingModeController(_FilteredValveLoop):
         if abs(error) < g.rest_z * sigma / math.sqrt(n):
             return HOLD
         if g.plans:
-            valve = self._plan(now, 0.0, aim, g.tolerance_weight)
+            pairs = not (g.pair_retry and self._paired and -g.limit_deg < error < g.limit_deg)
+            valve = self._plan(now, 0.0, aim, g.tolerance_weight, pairs)
             if valve != HOLD:
+                self._paired = self._paired or self._rest_plans[self._best_plan][5] != 0
                 self._guard = g.guard_deg > 0.0
             if g.learn_pulse and valve != HOLD:
                 index = 0 if valve == VACUUM else 1

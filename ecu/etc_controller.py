@@ -212,6 +212,24 @@ class EtcSmcGains:
     """Eigenvalues of Φ22 + L·Φ12 of the speed observer (0: deadbeat, exact in n samples)."""
     disturbance_observer: bool = True
     """Estimate a lumped constant acceleration d with the plate speed (n = 3) and cancel it."""
+    coulomb_rate: float = 10.0
+    """1/τ, 1/s, of the means of the on-line Coulomb level μ̂ (:meth:`_PlateModel._adapt_coulomb`; 0: the nominal μ̄ only)."""
+    coulomb_speed: float = 1.0
+    """rad/s: μ̂ adapts only while the speed estimate is beyond this (the plate slides, well above the
+    estimate's noise) in the same direction for two samples."""
+    coulomb_speed_max: float = 6.0
+    """rad/s: nor beyond this (a step's transient, where the viscous error, ±50 % of 4.2/s, is as large as
+    the friction error)."""
+    coulomb_accel: float = 300.0
+    """rad/s²: nor while the modelled acceleration exceeds this (the inertia error, ±20 % of it)."""
+    coulomb_min_s: float = 0.03
+    """μ̂ departs from μ̄ only once the plate has slid this long each way."""
+    coulomb_low: float = 1.0
+    coulomb_high: float = 2.6
+    """Bounds of μ̂ as shares of μ̄: up to the box's static friction (2.6), not below the nominal level. What
+    failed was the return after a ramp's end on sticky plates (friction ×2: the speed estimate 60-100 deg/s
+    high); on ×0.5 plates a μ̂ learned down to 0.5 made the speed estimate worse, not better (``etc_tracking``
+    seed 0 instance 8: 0.240 → 0.262 of the RMS speed, the limit 0.25; with 0.4 as the bound)."""
     disturbance_share: float = 1.0
     """Weight of the O(T²) disturbance estimate (17) in the current layer (0: off)."""
     position_gain: float = 1.0
@@ -408,7 +426,9 @@ class _PlateModel:
     """What both controllers share: the nominal model (63) and the speed observer."""
 
     def __init__(self, nominal: EtcNominal, timing: EtcTiming, observer_pole: float,
-                 disturbance: bool) -> None:
+                 disturbance: bool, coulomb_rate: float = 0.0, coulomb_speed: float = 1.0,
+                 coulomb_range: tuple[float, float] = (1.0, 1.0), coulomb_min_s: float = 0.03,
+                 coulomb_speed_max: float = 6.0, coulomb_accel: float = 300.0) -> None:
         self.nominal = nominal
         self.timing = timing
         t = timing.period_s
@@ -417,7 +437,17 @@ class _PlateModel:
         self.viscous = nominal.a22
         self.gain = nominal.plate_gain         # a12·a23
         self.preload = nominal.preload         # a12·κ
-        self.coulomb = nominal.coulomb         # a12·μ
+        self.coulomb_nominal = nominal.coulomb  # a12·μ̄
+        self.coulomb = nominal.coulomb         # a12·μ: the estimate (the nominal one unless adapted)
+        self.coulomb_gain = coulomb_rate * t if disturbance else 0.0
+        self.coulomb_speed = coulomb_speed
+        self.coulomb_speed_max = coulomb_speed_max
+        self.coulomb_accel = coulomb_accel
+        self.coulomb_min_steps = max(round(coulomb_min_s / t), 1)
+        self._coulomb_up = self._coulomb_down = 0.0
+        self._coulomb_up_n = self._coulomb_down_n = 0
+        self.coulomb_low = coulomb_range[0] * nominal.coulomb
+        self.coulomb_high = coulomb_range[1] * nominal.coulomb
         self.x0 = nominal.x0
         self.x_low = nominal.stop_low_deg * DEG
         self.x_high = nominal.stop_high_deg * DEG
@@ -465,7 +495,10 @@ class _PlateModel:
         d = self.disturbance
         static = drive + self.spring * x + self.viscous * v + d
         coulomb = self.coulomb
-        if -0.05 < v < 0.05 and -coulomb < static < coulomb:
+        # the stick test on the static friction: at least the nominal level (a plate's static friction is
+        # up to 1.3 times its sliding friction; the estimate μ̂ is of the sliding one)
+        stick = coulomb if coulomb > self.coulomb_nominal else self.coulomb_nominal
+        if -0.05 < v < 0.05 and -stick < static < stick:
             accel_in = -self.spring * x - self.viscous * v - d  # stuck: no acceleration
         else:
             ref = v if (v > 0.05 or v < -0.05) else static
@@ -474,9 +507,53 @@ class _PlateModel:
         if not measured:
             position = obs.y_hat
         speed = obs.correct(position)
+        if self.coulomb_gain and measured:
+            # a steady slide: the speed beyond its noise and below the step transients, the modelled
+            # acceleration small (the inertia and viscous errors would enter μ̂ otherwise)
+            lo, hi = self.coulomb_speed, self.coulomb_speed_max
+            a_model = accel_in + self.spring * x + self.viscous * v + d
+            if -self.coulomb_accel < a_model < self.coulomb_accel and (
+                    (lo < speed < hi and lo < v < hi) or (-hi < speed < -lo and -hi < v < -lo)):
+                self._adapt_coulomb(1.0 if speed > 0.0 else -1.0)
         self.position, self.current, self.speed = position, current, speed
         self.disturbance = obs.disturbance
         return speed
+
+    def _adapt_coulomb(self, direction: float) -> None:
+        """On-line Coulomb level a12·μ of (63) from the observer's lumped disturbance, while the plate slides.
+
+        The observer (28)–(34) lumps every model error into a constant acceleration d. The Coulomb
+        part of it, (μ̂ − μ)·a12·sgn(ẋ), switches sign with the motion, which a constant cannot hold:
+        after each reversal d is wrong by twice the friction error (on a ×2 plate 2·135 rad/s²) until
+        it has converged again, and the speed estimate is off by tens of degrees per second. While the
+        plate slides one way the observer's total of the two terms, F = d − μ̂·sgn(ẋ), is
+        D − μ·sgn(ẋ), D the direction-independent error (spring, preload, K_t: up to ≈ 60 rad/s²,
+        as large as the friction error of a ×0.5 plate). Its means over the motions each way
+        (exponentially weighted, ``coulomb_gain`` = T/τ per sliding period) separate the two:
+        μ̂ = (F̄₋ − F̄₊)/2, bounded to the box's physical range, once each direction has slid for
+        ``coulomb_min_steps``; before that μ̂ = μ̄ (from one direction alone D and μ cannot be told
+        apart, and a guess from it was worse than the nominal level at the stiction steps). d takes
+        the change with the opposite sign (:meth:`PlateSpeedObserver.shift_disturbance`), so the
+        observer's prediction of the next sample is unchanged and only its split moves.
+        """
+        total = self.observer.disturbance - self.coulomb * direction
+        gain = self.coulomb_gain
+        if direction > 0.0:
+            n = self._coulomb_up_n = self._coulomb_up_n + 1
+            self._coulomb_up += (total - self._coulomb_up) * (gain if n * gain > 1.0 else 1.0 / n)
+        else:
+            n = self._coulomb_down_n = self._coulomb_down_n + 1
+            self._coulomb_down += (total - self._coulomb_down) * (gain if n * gain > 1.0 else 1.0 / n)
+        if self._coulomb_up_n < self.coulomb_min_steps or self._coulomb_down_n < self.coulomb_min_steps:
+            return
+        c = self.coulomb
+        c_new = 0.5 * (self._coulomb_down - self._coulomb_up)
+        if c_new < self.coulomb_low:
+            c_new = self.coulomb_low
+        elif c_new > self.coulomb_high:
+            c_new = self.coulomb_high
+        self.observer.shift_disturbance((c_new - c) * direction)
+        self.coulomb = c_new
 
     def take(self, position: float, current: float, samples: int, unseen_current: float) -> float:
         """The speed estimate after a period that brought ``samples`` new sensor samples (both controllers'
@@ -492,6 +569,9 @@ class _PlateModel:
 
     def reset(self) -> None:
         self.started = False
+        self.coulomb = self.coulomb_nominal
+        self._coulomb_up = self._coulomb_down = 0.0
+        self._coulomb_up_n = self._coulomb_down_n = 0
         self.voltage = 0.0
         self.voltage_before = 0.0
         self.speed = 0.0
@@ -554,7 +634,9 @@ class EtcSlidingModeController:
         self.gains = gains or EtcSmcGains.for_period(self.timing.period_s)
         g = self.gains
         self.model = _PlateModel(self.nominal, self.timing, g.observer_pole,
-                                 g.disturbance_observer)
+                                 g.disturbance_observer, g.coulomb_rate, g.coulomb_speed,
+                                 (g.coulomb_low, g.coulomb_high), g.coulomb_min_s,
+                                 g.coulomb_speed_max, g.coulomb_accel)
         self.c1 = g.c1
         self.braking = g.braking
         self.knee = g.braking / (2.0 * g.c1 * g.c1)
@@ -569,7 +651,7 @@ class EtcSlidingModeController:
         self.current_jump = g.current_jump_a
         self.m1_rest = g.m1_rest * TWO_OVER_PI
         self.k_surface = g.k_surface
-        self.friction = g.friction_share * self.model.coulomb * TWO_OVER_PI
+        self.friction_unshared = (1.0 - g.friction_share) * self.model.coulomb_nominal
         self.k_friction = g.k_friction
         self.preload_term = self.model.preload * TWO_OVER_PI
         self.k_preload = g.k_preload
@@ -866,7 +948,10 @@ class EtcSlidingModeController:
             approach = moved_plate if ef < 0.0 else -moved_plate
             if escape * raw < 0.0 or ef * self.escape_sign < 0.0:
                 escape = 0.0  # past the target: the plate has broken away
-            friction = self.friction * math.atan(self.k_friction * vp)
+            # (66)'s Coulomb term: the estimate μ̂ less the nominal share left uncancelled (with μ̂ = μ̄ the
+            # nominal ``friction_share``; the friction error that d held before μ̂ adapted is cancelled too)
+            level = m.coulomb - self.friction_unshared
+            friction = (level if level > 0.0 else 0.0) * TWO_OVER_PI * math.atan(self.k_friction * vp)
             if -self.escape_window < ef < self.escape_window and (ef > self.hold_band or ef < -self.hold_band):
                 if approach < self.motion_band:
                     escape += self.escape_step if ef > 0.0 else -self.escape_step

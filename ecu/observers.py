@@ -343,6 +343,15 @@ class PlateSpeedObserver:
         self.w2 = self.p22 * w2 + self.p23 * w3 + self.w2_in * e_y
         self.w3 = self.p32 * w2 + self.p33 * w3 + self.w3_in * e_y
 
+    def shift_disturbance(self, delta: float) -> None:
+        """Move ``delta`` into the lumped disturbance d (state and estimate), the rest unchanged.
+
+        For a caller that moves a part of the modelled known input a into d (or out of it): with
+        a − δ and d + δ the prediction (29) of the next sample is the same.
+        """
+        self.d_hat += delta
+        self.disturbance += delta
+
     def correct(self, position: float) -> float:
         """Take the measured position y_k; return the speed estimate at k (d in ``disturbance``)."""
         e_y = position - self.y_hat

@@ -213,7 +213,8 @@ class EtcSmcGains:
     disturbance_observer: bool = True
     """Estimate a lumped constant acceleration d with the plate speed (n = 3) and cancel it."""
     coulomb_rate: float = 10.0
-    """1/τ, 1/s, of the means of the on-line Coulomb level μ̂ (:meth:`_PlateModel._adapt_coulomb`; 0: the nominal μ̄ only)."""
+    """1/τ, 1/s, of the means of the on-line Coulomb level μ̂ (:meth:`_PlateModel._adapt_coulomb`; 0: the
+    nominal μ̄ only)."""
     coulomb_speed: float = 1.0
     """rad/s: μ̂ adapts only while the speed estimate is beyond this (the plate slides, well above the
     estimate's noise) in the same direction for two samples."""

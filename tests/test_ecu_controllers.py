@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -542,3 +543,48 @@ def test_pta_rest_law_measures_the_pulse_gain() -> None:
     assert abs(ctl.pulse_gain[1] / true_ratio - 1.0) < 0.1
     assert ctl.pulse_gain[0] == 1.0
     assert ctl._rest_plans is not ctl._plans
+
+
+def _ramps(rate_deg_s: float) -> Callable[[float], float]:
+    """etc_tracking-like setpoint: 10 ms frames of ramps 20 -> 50 -> 20 -> 50 deg, each followed by a hold."""
+    legs = [(0.05, 20.0, 50.0), (0.45, 50.0, 20.0), (0.85, 20.0, 50.0)]
+
+    def setpoint(t: float) -> float:
+        t = math.floor(t / 0.01) * 0.01
+        value = legs[0][1]
+        for start, a, b in legs:
+            if t >= start:
+                value = a + math.copysign(min(rate_deg_s * (t - start), abs(b - a)), b - a)
+        return value
+
+    return setpoint
+
+
+@pytest.mark.parametrize("friction", [1.0, 2.0])
+def test_etc_smc_estimates_the_coulomb_level(friction: float) -> None:
+    """The on-line Coulomb level μ̂ of the plate model (two-direction means of the observer's lumped
+    disturbance, sliding at a steady speed) finds the plate's friction after motions both ways, and is
+    the nominal level before that; with it the observer's speed estimate at the returns after each ramp
+    is better than with the nominal level alone (``coulomb_rate`` = 0)."""
+    physics = replace(EtcPhysics(), coulomb=0.284 * friction)
+    errors = {}
+    for rate in (10.0, 0.0):
+        smc = EtcSlidingModeController(gains=EtcSmcGains.for_period(1e-3, coulomb_rate=rate))
+        levels: list[float] = []
+
+        def step(pos: float, cur: float, ref: float, smc: EtcSlidingModeController = smc,
+                 levels: list[float] = levels) -> float:
+            u = smc.step(pos, cur, ref)
+            levels.append(smc.model.coulomb / smc.model.coulomb_nominal)
+            return u
+
+        def speed(smc: EtcSlidingModeController = smc) -> float:
+            return smc.speed_estimate
+
+        run = run_etc(step, _ramps(130.0), 1.2, physics=physics, start_deg=20.0, speed_estimate=speed)
+        errors[rate] = float(np.sqrt(np.mean((run.speed_est - run.speed_true) ** 2) / np.mean(run.speed_true ** 2)))
+        if rate:
+            assert levels[400] == 1.0  # one direction only so far: the nominal level
+            assert levels[-1] == pytest.approx(friction, rel=0.15)
+    if friction > 1.0:
+        assert errors[10.0] < 0.9 * errors[0.0]

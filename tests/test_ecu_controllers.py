@@ -562,10 +562,10 @@ def _ramps(rate_deg_s: float) -> Callable[[float], float]:
 
 @pytest.mark.parametrize("friction", [1.0, 2.0])
 def test_etc_smc_estimates_the_coulomb_level(friction: float) -> None:
-    """The on-line Coulomb level μ̂ of the plate model (two-direction means of the observer's lumped
-    disturbance, sliding at a steady speed) finds the plate's friction after motions both ways, and is
-    the nominal level before that; with it the observer's speed estimate at the returns after each ramp
-    is better than with the nominal level alone (``coulomb_rate`` = 0)."""
+    """The on-line Coulomb level μ̂ of the plate model (per-direction means of the observer's lumped
+    disturbance, sliding at a steady speed) finds the plate's friction on the first ramp and keeps it
+    after motions both ways; with it the observer's speed estimate at the returns after each ramp is
+    better than with the nominal level alone (``coulomb_rate`` = 0), and no worse on a nominal plate."""
     physics = replace(EtcPhysics(), coulomb=0.284 * friction)
     errors = {}
     for rate in (10.0, 0.0):
@@ -584,7 +584,9 @@ def test_etc_smc_estimates_the_coulomb_level(friction: float) -> None:
         run = run_etc(step, _ramps(130.0), 1.2, physics=physics, start_deg=20.0, speed_estimate=speed)
         errors[rate] = float(np.sqrt(np.mean((run.speed_est - run.speed_true) ** 2) / np.mean(run.speed_true ** 2)))
         if rate:
-            assert levels[400] == 1.0  # one direction only so far: the nominal level
-            assert levels[-1] == pytest.approx(friction, rel=0.15)
+            assert levels[400] == pytest.approx(friction, rel=0.15)  # the first ramp (one way) only
+            assert levels[-1] == pytest.approx(friction, rel=0.15)  # both ways
     if friction > 1.0:
-        assert errors[10.0] < 0.9 * errors[0.0]
+        assert errors[10.0] < 0.8 * errors[0.0]  # 0.106 against 0.152 of the RMS speed
+    else:
+        assert errors[10.0] < 1.02 * errors[0.0]

@@ -26,6 +26,7 @@ from ecu_sim_plants import (
     step_metrics,
 )
 
+import canhil
 from ecu.etc_controller import (
     EtcPidController,
     EtcSlidingModeController,
@@ -394,6 +395,8 @@ class _ScriptedEstimator:
         pass
 
 
+@pytest.mark.skipif(canhil.NATIVE == "compiled", reason="a scripted estimator cannot stand in for the compiled "
+                    "WheelForceEstimator attribute; runs in CI's pure-Python stage (.ci/run)")
 @pytest.mark.parametrize("from_low", [True, False])
 def test_traction_smc_releases_when_the_tire_grips_after_ice(from_low: bool) -> None:
     """wet → ice → dry with a spin u_min cannot stop: the intervention that began on wet (knee 0.1)
@@ -415,6 +418,8 @@ def test_traction_smc_releases_when_the_tire_grips_after_ice(from_low: bool) -> 
         assert ctl.knee_slip == 0.1 and ctl.reaching  # still the wet phase
 
 
+@pytest.mark.skipif(canhil.NATIVE == "compiled", reason="a scripted estimator cannot stand in for the compiled "
+                    "WheelForceEstimator attribute; runs in CI's pure-Python stage (.ci/run)")
 @pytest.mark.parametrize("creep", [True, False])
 def test_traction_smc_slides_without_reaching_where_the_slip_creeps_over_the_knee(creep: bool) -> None:
     """A slip that creeps over the flat top of the curve (0.03 → 0.06 in 1.5 s, the force no longer

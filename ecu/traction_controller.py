@@ -534,9 +534,16 @@ class TractionSmcGains:
     learned drift) restarts the fit: a surface change during the hold (a car already at the rev
     limit on wet). The drift of a 3 % radius error is ≈ 500 N per period at the rev limit; the
     wet → ice step ≈ 5 kN."""
-    restart_fit_on_reach: bool = True
-    """The fit restarts when the reaching phase starts (a spin-up: the force has just changed),
-    at most once per 0.2 s, and is then not restarted by the hold that follows."""
+    restart_fit_on_reach: bool = False
+    """Restart the fit when the reaching phase starts (a spin-up: the force has just changed),
+    at most once per 0.2 s, and not again by the hold that follows. Off: the hold's own restart
+    (when it starts, or at a step of the shaft-equation force) remains. ``traction_mu_jump`` seed 0
+    instance 6 (wet → ice, the wheel spun up at u_min): with it the ice force read 20–40 % high
+    for 0.2 s beyond the verdict's observability window (RMS 0.21 of the ice peak over 1.8–2.1 s,
+    0.19 without), force-estimate error 0.153 → 0.146 (limit 0.15). ``canhil campaign
+    traction_snow traction_wet traction_mu_jump traction_dry --instances 50 --jobs 1`` (pure
+    Python): seed 0 50 / 50 / 49 / 50 against 50 / 50 / 48 / 50 with it on, seed 1 50 / 49 / 44 / 50
+    either way. The optimal DOFSAC baseline keeps it on."""
     hold_scale: bool = False
     """Scale the held fit by the published estimate's ratio to the vehicle route before the spin
     (a mass error learned against the torque route). Measured: median force-estimate error over
@@ -1131,7 +1138,8 @@ class OptimalDofsacController(DofsacController):
         super().reset()
         o = self.optimizer_gains
         outer = replace(TractionSmcGains(), switching_gain=o.switching_gain, lam=o.lam,
-                        force_tau_s=o.force_tau_s, actuation_delay_s=o.actuation_delay_s)
+                        force_tau_s=o.force_tau_s, actuation_delay_s=o.actuation_delay_s,
+                        restart_fit_on_reach=True)
         self.outer = _ThresholdLaw(self, self.nominal, self.period_s, outer, self.torque_map,
                                    o.threshold_min, o.threshold_max)
 

@@ -963,16 +963,21 @@ class TractionSlidingModeController:
         u = (-a_hat + self.eq_bias + gamma * phi) / b_hat if b_hat > 1e-6 else 1.0
         self._anti_windup(u, phi)
         u_min = self.nominal.multiplier_min
+        if g.equivalent_bias_tau_s > 0.0:  # off by default (measured worse): nothing in the loop then
+            self._equivalent_bias(u, u_min, phi, gamma, v)
+        return min(max(u, u_min), 1.0)
+
+    def _equivalent_bias(self, u: float, u_min: float, phi: float, gamma: float, v: float) -> None:
+        """``equivalent_bias_tau_s``: integrate the switching term while the slip does not follow Φ."""
+        g = self.gains
         fit = self.sigma_fit
         responding = (g.equivalent_bias_response > 0.0 and fit.count >= 3
                       and phi * v * fit.slope >= g.equivalent_bias_response * gamma)
-        if (g.equivalent_bias_tau_s > 0.0 and not responding
-                and not (u >= 1.0 and phi > 0.0) and not (u <= u_min and phi < 0.0)):
+        if not responding and not (u >= 1.0 and phi > 0.0) and not (u <= u_min and phi < 0.0):
             # (8), (9), (13): the integral of the switching term is the equivalent control of Â's error
             lim = g.equivalent_bias_max
             self.eq_bias = min(max(self.eq_bias + gamma * phi * self.period_s / g.equivalent_bias_tau_s,
                                    -lim), lim)
-        return min(max(u, u_min), 1.0)
 
 
 @dataclass(frozen=True)

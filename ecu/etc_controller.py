@@ -246,6 +246,19 @@ class EtcSmcGains:
     37 instead of 35 at seed 1 (0.4: 38 and 42; 0.3: 41 at seed 0). The price is lag: the prediction
     assumes the nominal friction, so a low-friction plate that broke away is seen late and can overshoot
     the 0.1 deg band (the remaining failures of that kind)."""
+    braking_load_share: float = 1.0
+    """Share of the nominal spring-and-preload load at the target taken off a_b where it acts along the
+    approach, on a step (:meth:`EtcSlidingModeController._set_braking`; 0: one a_b both ways). At 20 deg
+    the nominal load is ≈ 200 rad/s² downwards: the weakest plate of the box (J +20 %, K_t −10 %,
+    R +30 %, spring +15 %, preload +20 %) brakes at ≈ 1000 rad/s² less ≈ 230 of that load and overshot
+    the 80 → 20 deg step by 2.1 deg (limit 2) when asked for 1200. ``etc_step`` over the box (50
+    instances, compiled): seeds 0-3 pass 191 of 200 with 1, 188 with 0 (won: seed 0 instance 9, seed 1
+    instance 5, seed 2 instance 3, seed 3 instances 3 and 9; lost: seed 1 instance 20, a 0.11 deg rest
+    against 0.1, and seed 3 instance 38, current ripple); ``etc_stiction`` and ``etc_tracking``
+    unchanged at seeds 0 and 1 (along a ramp, and on a ramp's hedged first frame, the curve keeps one
+    a_b: with the load there ``etc_tracking`` seed 1 instance 8 lost to the PID by 0.6 % of the RMS)."""
+    braking_floor: float = 0.5
+    """a_b of the braking curve is at least this share of ``braking``."""
     ramp_speed_share: float = RAMP_SPEED_SHARE
     """A setpoint change is a ramp sample if its rate (the change over the interval since the
     previous change) is at most this share of the nominal plate's no-load speed at full supply
@@ -693,10 +706,36 @@ class EtcSlidingModeController:
                                     frame_s=g.setpoint_frame_s)
         self.position_gain = g.position_gain
         self.position_gain_near = g.position_gain_near
+        self.braking_load_share = g.braking_load_share
+        self.braking_floor = g.braking_floor
+        self._set_braking(self.model.x0)
         self._delay_key = -1
         self._delay_cache: dict[float, tuple[float, float]] = {}
         self._set_delay(self.timing.delay_s)
         self.reset()
+
+    def _set_braking(self, xr: float) -> None:
+        """The braking curve of φ for a target ``xr``, per direction of the approach.
+
+        The braking deceleration a_b is asked of the motor. Where the nominal spring and preload at the
+        target act along the approach (a move down to a target above limp-home, up to one below it),
+        the motor must brake against them as well: the curve asks a_b less that load (times
+        ``braking_load_share``, at least ``braking_floor`` of a_b), so that the weakest plate of the box
+        can still brake as the curve asks. Against the approach the load helps braking; a_b stays.
+        """
+        m = self.model
+        dev = xr - m.x0
+        load = m.spring * dev - (m.preload if dev > 0.0 else -m.preload if dev < 0.0 else 0.0)
+        share = self.braking_load_share
+        floor = self.braking_floor * self.braking
+        down = max(self.braking - share * max(-load, 0.0), floor)  # e > 0: the plate comes down
+        up = max(self.braking - share * max(load, 0.0), floor)     # e < 0: the plate goes up
+        c1 = self.c1
+        self.knee_down, self.offset_down = down / (2.0 * c1 * c1), down / (2.0 * c1)
+        self.two_braking_down, self.braking_down2 = 2.0 * down, down
+        self.knee_up, self.offset_up = up / (2.0 * c1 * c1), up / (2.0 * c1)
+        self.two_braking_up, self.braking_up2 = 2.0 * up, up
+        self._brake_xr = xr
 
     def _tracking(self, ef: float, xr_rate: float) -> bool:
         """The reference is a ramp, or was one less than ``track_window_s`` ago, or is the hedged first
@@ -847,14 +886,28 @@ class EtcSlidingModeController:
         # first layer: s_w = ė + φ(e)
         e = xp - xr
         de = vp - xr_rate
-        if e > self.knee:
-            root = math.sqrt(self.two_braking * e)
-            phi = root - self.offset
-            slope = self.braking / root
-        elif e < -self.knee:
-            root = math.sqrt(-self.two_braking * e)
-            phi = self.offset - root
-            slope = self.braking / root
+        if xr != self._brake_xr:
+            self._set_braking(xr)
+        if self.reference.ramp_samples or self.reference.ramp_rate != 0.0:  # a ramp or its first frame: one a_b
+            if e > self.knee:
+                root = math.sqrt(self.two_braking * e)
+                phi = root - self.offset
+                slope = self.braking / root
+            elif e < -self.knee:
+                root = math.sqrt(-self.two_braking * e)
+                phi = self.offset - root
+                slope = self.braking / root
+            else:
+                phi = self.c1 * e
+                slope = self.c1
+        elif e > self.knee_down:
+            root = math.sqrt(self.two_braking_down * e)
+            phi = root - self.offset_down
+            slope = self.braking_down2 / root
+        elif e < -self.knee_up:
+            root = math.sqrt(-self.two_braking_up * e)
+            phi = self.offset_up - root
+            slope = self.braking_up2 / root
         else:
             phi = self.c1 * e
             slope = self.c1

@@ -101,6 +101,33 @@ def test_etc_smc_robust_to_friction(friction: float) -> None:
     assert max(m.steady_error_deg for m in metrics) <= 0.1
 
 
+WEAK_BRAKING = EtcPhysics(inertia=1.2 * 0.0021, viscous=0.5 * 0.0088, torque_constant=0.9 * 0.383,
+                          resistance=1.3 * 1.5, spring=1.15 * 0.087, preload=1.2 * 0.396, coulomb=0.5 * 0.284)
+"""The box's corner with the least braking against the spring: J +20 %, K_t −10 %, R +30 %, spring
++15 %, preload +20 %, little friction (``etc_step`` instance 9 of the seed-0 campaign)."""
+
+
+def test_etc_smc_braking_curve_takes_the_spring_load_off_where_it_pulls_along_the_approach() -> None:
+    """80° → 20°: spring and preload pull the plate down with the motion, so the motor brakes against
+    them too. On the weakest plate of the box one a_b both ways (``braking_load_share = 0``) overshoots
+    by nearly the 2° limit (1.9° here; 2.1° with the campaign's noise seed, a failure); the curve that
+    asks a_b less that load stops it without overshoot, settling within 120 ms. Up, the load helps
+    braking: a_b stays."""
+    ctl = EtcSlidingModeController()
+    ctl._set_braking(20.0 * math.pi / 180.0)
+    assert ctl.braking_down2 < 0.85 * ctl.braking and ctl.braking_up2 == ctl.braking
+    ctl._set_braking(8.0 * math.pi / 180.0)  # below limp-home the spring pushes up
+    assert ctl.braking_up2 < ctl.braking and ctl.braking_down2 == ctl.braking
+    overshoot, settle = {}, {}
+    for share in (1.0, 0.0):
+        gains = EtcSmcGains.for_period(1e-3, braking_load_share=share)
+        metrics, _ = etc_steps(EtcSlidingModeController(gains=gains), physics=WEAK_BRAKING)
+        overshoot[share] = metrics[1].overshoot_deg  # the 80 -> 20 deg step
+        settle[share] = metrics[1].settle_s
+    assert overshoot[0.0] > 1.5 and overshoot[1.0] < 0.5, overshoot
+    assert settle[1.0] <= 0.120, settle
+
+
 def _late_frames(controller: EtcSlidingModeController | EtcPidController, mode: str,
                  every: int = 5) -> float:
     """Plate-speed estimate error (RMS over RMS speed, at the periods with a new sample) of the

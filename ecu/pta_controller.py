@@ -258,6 +258,14 @@ class PtaSmcGains:
     and the step settled 1 ms late on the default vehicle, seed 2). pta_step campaigns (50 instances,
     with ``pair_retry``): seeds 0-2 39, 40, 32 passed against 39, 38, 32 (settle time; a little more
     valve switching on 5 instances)."""
+    filter_pulse_gain: float = 0.5
+    """Exponent w on the measured pulse gains (``learn_pulse``) in the switched Kalman filter's
+    VACUUM and VENT models (§5's filter, one affine model per valve state): their ω² is scaled by
+    ``pulse_gain``**w, so the filter (and the one-step law) predicts the plate during and after a
+    pulse with the gain measured at rest rather than the nominal one; the stroke plans keep the
+    nominal models. 0: the nominal models, as before. A gain is measured from rests of as few as
+    five noisy samples and is ω²/a_h rather than ω², so it is trusted only halfway: pta_step
+    campaigns (50 instances), seeds 0/1/2 passed 39/40/32 with 0, 39/36/34 with 1, 40/40/33 with 0.5."""
     pulse_gain_bounds: tuple[float, float] = (0.6, 1.6)
     """Bounds of a measured pulse gain (ω² ±32 %, a_h ±32 %: 0.57–1.75 at the box's corners)."""
     """Fraction by which the correcting pulse's jump may differ from the nominal model's (ω² and
@@ -643,6 +651,8 @@ class PtaSlidingModeController(_FilteredValveLoop):
         self._build_split()
         if self.gains.plans:
             self._build_plans()
+        if self.gains.filter_pulse_gain > 0.0:
+            self._apply_filter_gain()
 
     def _rest(self, angle: float, rate: float) -> float:
         return angle + rate / self.hold_damping
@@ -872,6 +882,25 @@ class PtaSlidingModeController(_FilteredValveLoop):
         self._gain_counts[index] += 1
         self.pulse_gain[index] = math.exp(self._gain_logs[index] / self._gain_counts[index])
         self._build_rest_plans()
+        if g.filter_pulse_gain > 0.0:
+            self._apply_filter_gain()
+
+    def _apply_filter_gain(self) -> None:
+        """``filter_pulse_gain``: rediscretize the filter's VACUUM and VENT models (and the split
+        periods of :meth:`_estimate`) with ω² scaled by the measured pulse gain to the power w
+        (the process noise Q_m of each model is kept; a valve not measured keeps its model)."""
+        w = self.gains.filter_pulse_gain
+        T = self.period_s
+        delay = min(max(self.command_delay_s, 0.0), T)
+        models = self.filter.discrete
+        for index, valve in ((0, VACUUM), (1, VENT)):
+            if self.pulse_gain[index] == 1.0:
+                continue
+            stiffness, damping, target = self._mode_params(valve)
+            stiffness *= self.pulse_gain[index] ** w
+            models[valve] = affine_zoh(stiffness, damping, target, T) + models[valve][6:]
+            self._split[valve] = (affine_zoh(stiffness, damping, target, delay),
+                                  affine_zoh(stiffness, damping, target, T - delay))
 
 
 @dataclass(frozen=True)

@@ -640,6 +640,32 @@ def test_pta_rest_law_measures_the_pulse_gain() -> None:
     assert ctl._rest_plans is not ctl._plans
 
 
+def test_pta_filter_uses_the_measured_pulse_gain() -> None:
+    """``filter_pulse_gain`` w: once a pulse gain is measured, the filter's VENT model (and the split
+    periods) take ω²·gain^w, its HOLD and VACUUM models and the stroke plans stay nominal; w = 0
+    leaves the filter's models exactly the nominal ones."""
+    from ecu.pta_controller import VACUUM, VENT, affine_zoh
+
+    for w in (0.0, 0.5, 1.0):
+        ctl = PtaSlidingModeController(gains=replace(PtaSmcGains(), filter_pulse_gain=w))
+        nominal = dict(ctl.filter.discrete)
+        plans = ctl._plans
+        ctl._probe = (1, 32.0, -3.0, 0.0)
+        ctl._probe_periods = 8
+        ctl._measure_pulse(28.0, 0.0)
+        gain = ctl.pulse_gain[1]
+        assert gain == pytest.approx(4.0 / 3.0)
+        assert ctl.filter.discrete[VACUUM] == nominal[VACUUM]
+        assert ctl._plans is plans
+        if w == 0.0:
+            assert ctl.filter.discrete == nominal
+            continue
+        n = ctl.nominal
+        expected = affine_zoh(n.vent_wn**2 * gain**w, 2.0 * n.vent_zeta * n.vent_wn, n.vent_target_deg, 0.01)
+        assert ctl.filter.discrete[VENT][:6] == pytest.approx(expected)
+        assert ctl.filter.discrete[VENT][6:] == nominal[VENT][6:]
+
+
 def test_pta_rest_law_retries_no_pair_within_the_limit() -> None:
     """``pair_retry``: once a pulse pair was tried at the setpoint, the rest law corrects a rest within
     the 1 deg requirement with a single pulse or not at all, never with another pair. At 30 deg, 0.9 deg

@@ -165,9 +165,6 @@ class WheelForceEstimator:
         learned drift) before it is frozen.
     hold_tau_s, hold_restore_bias, hold_fit_tau_s, hold_fit_min, hold_jump_n, hold_scale
         The hold (see :class:`TractionSmcGains` of the same names).
-    radius_fit_rad
-        When > 0, the wheel radius is learned on line from the engine and driven-wheel speeds
-        once the wheel has turned this far (see :meth:`_learn_radius`); 0: the nominal radius.
     """
 
     def __init__(self, nominal: TractionNominal, torque_map: TorqueMap, period_s: float,
@@ -179,15 +176,12 @@ class WheelForceEstimator:
                  inertia_trust_share: float = 0.1, hold_follow_s: float = 0.0,
                  hold_tau_s: float = 0.0, hold_restore_bias: bool = False,
                  hold_fit_tau_s: float = 0.0, hold_fit_min: int = 5,
-                 hold_jump_n: float = 0.0, hold_scale: bool = False,
-                 radius_fit_rad: float = 0.0) -> None:
+                 hold_jump_n: float = 0.0, hold_scale: bool = False) -> None:
         self.nominal = nominal
         self.torque_map = torque_map
         self.period_s = period_s
         self.gear = nominal.gear_ratio
         self.radius = nominal.wheel_radius_m
-        self.radius_nominal = nominal.wheel_radius_m
-        self.radius_fit_rad = radius_fit_rad
         self.mass = nominal.mass_kg
         self.drag_per_mass = nominal.drag / nominal.mass_kg
         self.wheel_inertia = nominal.wheel_inertia
@@ -248,11 +242,6 @@ class WheelForceEstimator:
         self._hold_ratio = 1.0
         self._ratios = [1.0, 1.0, 1.0]
         self._offset_ready = False
-        self.radius = self.radius_nominal
-        self._angle = 0.0
-        self._twist_raw = 0.0
-        self._rel_raw_prev = 0.0
-        self._radius_ref: tuple[float, float, float] | None = None
         self.vehicle_lag = 0.0
         self.bias = 0.0
         self.blend = 0.0
@@ -421,49 +410,15 @@ class WheelForceEstimator:
                     # the surface (the routes can say otherwise for a moment after a μ drop)
                     self._force = 0.0
             self.multiplier_slow.update(self._u_mean)
-            if self.radius_fit_rad > 0.0 and wheel_speed_m_s is not None:
-                self._learn_radius(we, we_prev, wheel_speed_m_s / self.radius_nominal)
         else:
             self.twist = 0.0
             self._shaft_prev = self.shaft_damping * rel
-            if wheel_speed_m_s is not None:
-                self._rel_raw_prev = we - wheel_speed_m_s / self.radius_nominal
         self._we_prev, self._w_prev = we, w
         self._v_prev = vehicle_speed_m_s
         self._rpm_prev = engine_rpm
         self._torque_prev = torque
         self._torque = torque
         return self._force
-
-    def _learn_radius(self, we: float, we_prev: float, w_raw: float) -> None:
-        """Learn the wheel radius from the drive line's kinematics.
-
-        The driven wheel reports its rim speed r·ω; the engine gives ω = n/K_g (48) up to the
-        shaft twist Ψ. With the nominal radius the ECU's wheel speed is ω·(1 + ε),
-        ε = r/r_nominal − 1, so its twist integral Ψ̂ = ∫(n/K_g − ŵ) = ΔΨ − ε·θ over a wheel
-        angle θ. The true twist change is the shaft torque change over the stiffness,
-        ΔΨ ≈ r·ΔF̂/k_s (the blend of (17), whose error enters once, not per radian), hence
-        ε̂ = (r·ΔF̂/k_s − ΔΨ̂)/Δθ, counted from where the offset was first set. Its error is
-        that of ΔΨ over Δθ (a 30 % stiffness error on a 1.5 kN·m change: 0.1 rad, 0.3 % after
-        35 rad). The learned radius sets ŵ and divides the forces of (17) (a 3 % radius error
-        is a 3 % force error on the torque route).
-        """
-        period = self.period_s
-        rel_raw = we - w_raw
-        self._twist_raw += 0.5 * period * (rel_raw + self._rel_raw_prev)
-        self._rel_raw_prev = rel_raw
-        self._angle += 0.5 * period * (we + we_prev)
-        if not self._offset_ready:
-            return
-        if self._radius_ref is None:
-            self._radius_ref = (self._angle, self._twist_raw, self.blend)
-            return
-        angle0, twist0, blend0 = self._radius_ref
-        turned = self._angle - angle0
-        if turned >= self.radius_fit_rad:
-            eps = ((self.radius_nominal * (self.blend - blend0) / self.stiffness
-                    - (self._twist_raw - twist0)) / turned)
-            self.radius = self.radius_nominal * (1.0 + min(max(eps, -0.05), 0.05))
 
     def restart_fit(self) -> None:
         """A force step is likely now (a spin-up): the vehicle line fit forgets the past."""
@@ -589,11 +544,7 @@ class TractionSmcGains:
     traction_snow traction_wet traction_mu_jump traction_dry --instances 50 --jobs 1`` (pure
     Python): seed 0 50 / 50 / 49 / 50 against 50 / 50 / 48 / 50 with it on, seed 1 50 / 49 / 44 / 50
     either way. The optimal DOFSAC baseline keeps it on."""
-    hold_scale: bool = True
-    radius_fit_rad: float = 20.0
-    """Learn the wheel radius on line once the wheel has turned this far (rad): the ECU's wheel
-    speed against the engine's over the wheel angle, with the twist change the force estimate
-    implies taken out (:meth:`WheelForceEstimator._learn_radius`). 0: the nominal radius."""
+    hold_scale: bool = False
     """Scale the held fit by the published estimate's ratio to the vehicle route before the spin
     (a mass error learned against the torque route). Measured: median force-estimate error over
     those 51 runs 0.078 against 0.097, but 48 against 49 passed (a torque or radius error then
@@ -789,8 +740,7 @@ class TractionSlidingModeController:
                                              hold_follow_s=g.hold_follow_s, hold_tau_s=g.hold_tau_s,
                                              hold_restore_bias=g.hold_restore_bias,
                                              hold_fit_tau_s=g.hold_fit_tau_s, hold_fit_min=g.hold_fit_min,
-                                             hold_jump_n=g.hold_jump_n, hold_scale=g.hold_scale,
-                                             radius_fit_rad=g.radius_fit_rad)
+                                             hold_jump_n=g.hold_jump_n, hold_scale=g.hold_scale)
         self.slow_force = LowPass(max(g.equivalent_tau_s, 1e-9), period_s)
         self.memory_decay = math.exp(-period_s / g.peak_memory_s)
         self.radius = self.nominal.wheel_radius_m
@@ -1194,7 +1144,7 @@ class OptimalDofsacController(DofsacController):
         o = self.optimizer_gains
         outer = replace(TractionSmcGains(), switching_gain=o.switching_gain, lam=o.lam,
                         force_tau_s=o.force_tau_s, actuation_delay_s=o.actuation_delay_s,
-                        restart_fit_on_reach=True, radius_fit_rad=0.0)
+                        restart_fit_on_reach=True)
         self.outer = _ThresholdLaw(self, self.nominal, self.period_s, outer, self.torque_map,
                                    o.threshold_min, o.threshold_max)
 

@@ -653,18 +653,12 @@ def test_readme_three_terminal_recipe_works_as_written(vcan0: str, tmp_path: Pat
         m = by_name[name]
         assert (m["crc_errors"], m["counter_repeated"], m["dlc_mismatches"]) == (0, 0, 0), (name, m)
         assert m["period_p50_ms"] == pytest.approx(scale * m["cycle_ms"], rel=0.25), (name, m)
-    gaps = capture_gaps(capture, ("ETC_Sensor", "ETC_Cmd", "ECU_Status"), scale)
-    if not gaps:
-        # The loop closed and held the plate at the setpoint (the scenarios' band).
-        assert closed >= 0.9 and near >= 0.9
-    else:
-        # A sensor frame 3 cycles late, or an ECU descheduled that long (a descheduled virtual CPU), is a
-        # timeout: FALLBACK until two good frames return. Every FALLBACK frame must follow such a gap.
-        fallbacks, unexplained = unexplained_fallbacks(rows, gaps, scale)
-        print(f"README recipe: NOT JUDGED closed-loop share and plate band: the loop did not hold x{scale} "
-              f"({len(gaps)} gaps over {TIMEOUT_CYCLES} cycles, longest {1e3 * max(b - a for _, a, b in gaps):.1f} "
-              f"ms); judged instead: {fallbacks - len(unexplained)} of {fallbacks} FALLBACK frames follow one")
-        assert not unexplained, (unexplained[:5], gaps[:5])
+    # The loop closed and held the plate at the setpoint (the scenarios' band): a sensor frame 3 cycles
+    # late would be a timeout, FALLBACK until two good frames return; a fallback for any other reason
+    # (a CRC, counter or plausibility fault) is a fault of the loop, whatever the timing.
+    fallbacks, other = capture_fallbacks(capture)
+    assert not other, (fallbacks, other[:3])
+    assert closed >= 0.9 and near >= 0.9
 
 
 # ---------------------------------------------------------------------------
@@ -751,18 +745,32 @@ def capture_gaps(capture: Path, messages: Sequence[str], scale: int) -> list[tup
     return sorted(gaps, key=lambda gap: gap[1])
 
 
-def unexplained_fallbacks(rows: Sequence[dict[str, str]], gaps: Sequence[tuple[str, float, float]],
-                          scale: int) -> tuple[int, list[float]]:
-    """``FALLBACK`` frames of ``ECU_Status`` in decoded ``rows`` (``canhil decode --choices`` CSV) and the
-    times of those that follow no timeout gap of :func:`capture_gaps`.
+def capture_fallbacks(capture: Path) -> tuple[int, list[tuple[float, dict[str, Any]]]]:
+    """``FALLBACK`` frames of ``ECU_Status`` in a candump ``-L`` capture: their number, and (time, signals)
+    of those that report anything but an input timeout alone (``FaultTimeout`` = 1 and no CRC, counter
+    or plausibility fault).
 
-    A timeout gap explains FALLBACK from its start until the input has recovered (2 good frames) and the
-    next status frame (10 ms) has reported it: :data:`TIMEOUT_CYCLES` + 2 status cycles after its end.
+    A late input (a descheduled virtual CPU, on the bus or in the ECU's own process) is a timeout: the ECU
+    falls back until the input recovers, and reports ``FaultTimeout`` in every status frame of the
+    fallback. A fallback for any other reason is a fault of the loop, whatever the timing.
     """
-    slack = (TIMEOUT_CYCLES + 2) * scale * NET["ECU_Status"].cycle_time_ns * 1e-9  # type: ignore[operator]
-    fallback_at = [float(row["timestamp"]) for row in rows
-                   if row["message"] == "ECU_Status" and row["signal"] == "Mode" and row["value"] == "FALLBACK"]
-    return len(fallback_at), [t for t in fallback_at if not any(a < t <= b + slack for _, a, b in gaps)]
+    status = NET["ECU_Status"]
+    wanted = frame_id("ECU_Status")
+    count = 0
+    other: list[tuple[float, dict[str, Any]]] = []
+    for line in capture.read_text().splitlines():
+        stamp, _, frame = line.split()
+        can_id, _, data = frame.partition("#")
+        if int(can_id, 16) != wanted:
+            continue
+        values = status.decode(bytes.fromhex(data), choices=True)
+        if str(values["Mode"]) != "FALLBACK":
+            continue
+        count += 1
+        flags = (values["FaultTimeout"], values["FaultCrc"], values["FaultCounter"], values["FaultPlausibility"])
+        if flags != (1, 0, 0, 0):
+            other.append((float(stamp.strip("()")), dict(values)))
+    return count, other
 
 
 def test_candump_capture_of_the_loop_reads_in_decode_and_stats(
@@ -777,10 +785,12 @@ def test_candump_capture_of_the_loop_reads_in_decode_and_stats(
     scale; its timing-independent checks still apply, and the pair restarts at twice the factor and is
     captured again (at most :data:`MAX_CAPTURE_RETRIES` times), each retry printed with its reason.
     So is a capture in which a sensor frame, or the ECU's own frames, came more than
-    :data:`TIMEOUT_CYCLES` cycles apart: the ECU falls back then, as it must, and the share of the
-    capture in ``CLOSED_LOOP`` says nothing about the loop. If such gaps remain after the last retry,
-    the closed-loop share is not judged; instead every ``FALLBACK`` status frame must follow such a gap
-    (an ECU that falls back without a timeout still fails), and the test says so in its output.
+    :data:`TIMEOUT_CYCLES` cycles apart, or in which the ECU fell back on an input timeout (its own
+    process descheduled that long): the share of the capture in ``CLOSED_LOOP`` then says nothing about
+    the loop. If such timeouts remain after the last retry, the closed-loop share and the angle are not
+    judged, and the test says so in its output. Whatever the timing, every ``FALLBACK`` status frame
+    must report an input timeout and nothing else (an ECU that falls back on a CRC, counter or
+    plausibility fault still fails).
     """
     frames = round(CAPTURE_S / 0.010) * len(LOOP_MESSAGES)
     capture = tmp_path / "capture.log"
@@ -814,6 +824,10 @@ def test_candump_capture_of_the_loop_reads_in_decode_and_stats(
             behind.append(f"{len(gaps)} gaps over {TIMEOUT_CYCLES} cycles in "
                           f"{', '.join(sorted({name for name, _, _ in gaps}))} (longest {1e3 * longest:.1f} ms): "
                           "timeouts, after which the ECU falls back as it must")
+        fallbacks, other = capture_fallbacks(capture)
+        assert not other, (fallbacks, other[:3])  # whatever the timing: a fallback is an input timeout
+        if fallbacks:
+            behind.append(f"{fallbacks} ECU_Status frames in FALLBACK after an input timeout")
         if not behind or attempt == MAX_CAPTURE_RETRIES or pta_loop.scale >= MAX_NODE_SCALE:
             break
         pta_loop.slow_down("the loop fell behind during the candump capture (" + "; ".join(behind) + ")")
@@ -842,19 +856,17 @@ def test_candump_capture_of_the_loop_reads_in_decode_and_stats(
                       if row["message"] == "Plant_TruthThrottle" and row["signal"] == "PlateAngle"])
     print(f"candump: ECU_Status CLOSED_LOOP in {100 * closed:.1f} % of {len(modes)} frames; true throttle angle "
           f"{truth.mean():.2f} deg mean, {truth.min():.2f}..{truth.max():.2f} deg (setpoint {SETPOINT_DEG:g})")
-    if not gaps:
+    if not gaps and not fallbacks:
         # The loop is closed: the throttle held at the setpoint (the scenarios' +-2 deg band).
         assert closed >= 0.9
         assert abs(truth.mean() - SETPOINT_DEG) <= 2.0
     else:
-        # A sensor frame over 3 cycles late, or an ECU descheduled that long (a descheduled virtual CPU),
-        # is a timeout: FALLBACK until the input recovers (2 good frames) and the next status frame has
-        # reported it. Every FALLBACK frame must lie in such a window.
-        fallbacks, unexplained = unexplained_fallbacks(rows, gaps, pta_loop.scale)
+        # Still late after the retries: the timeouts put the ECU in FALLBACK (VENT), as they must, and the
+        # closed-loop share and the angle say nothing about the loop. That every FALLBACK was an input
+        # timeout and nothing else was judged above.
         print(f"candump: NOT JUDGED closed-loop share and mean angle: the loop did not hold x{pta_loop.scale} "
-              f"after {MAX_CAPTURE_RETRIES} retries ({len(gaps)} gaps over {TIMEOUT_CYCLES} cycles); judged "
-              f"instead: {fallbacks - len(unexplained)} of {fallbacks} FALLBACK frames follow one")
-        assert not unexplained, (unexplained[:5], gaps)
+              f"after {MAX_CAPTURE_RETRIES} retries ({len(gaps)} gaps over {TIMEOUT_CYCLES} cycles, {fallbacks} "
+              "FALLBACK frames, each an input timeout)")
 
     code, text = run_cli(capsys, "decode", "--no-progress", "--messages", "PTA_Sensor", str(capture))
     assert code == 0

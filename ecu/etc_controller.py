@@ -663,9 +663,8 @@ class EtcSlidingModeController:
                                  g.coulomb_speed_max, g.coulomb_accel)
         self.c1 = g.c1
         self.braking = g.braking
-        self.knee = g.braking / (2.0 * g.c1 * g.c1)
-        self.offset = g.braking / (2.0 * g.c1)
-        self.two_braking = 2.0 * g.braking
+        self._curve = (g.braking / (2.0 * g.c1 * g.c1), 2.0 * g.braking, g.braking / (2.0 * g.c1), g.braking)
+        """φ's braking curve with one a_b both ways: (knee, 2·a_b, a_b/(2·C1), a_b)."""
         self.m1 = g.m1 * TWO_OVER_PI
         self.m1_near = (g.m1_near if g.m1_near > 0.0 else g.m1) * TWO_OVER_PI
         self.reach = g.reach
@@ -731,10 +730,8 @@ class EtcSlidingModeController:
         down = max(self.braking - share * max(-load, 0.0), floor)  # e > 0: the plate comes down
         up = max(self.braking - share * max(load, 0.0), floor)     # e < 0: the plate goes up
         c1 = self.c1
-        self.knee_down, self.offset_down = down / (2.0 * c1 * c1), down / (2.0 * c1)
-        self.two_braking_down, self.braking_down2 = 2.0 * down, down
-        self.knee_up, self.offset_up = up / (2.0 * c1 * c1), up / (2.0 * c1)
-        self.two_braking_up, self.braking_up2 = 2.0 * up, up
+        self._curve_down = (down / (2.0 * c1 * c1), 2.0 * down, down / (2.0 * c1), down)
+        self._curve_up = (up / (2.0 * c1 * c1), 2.0 * up, up / (2.0 * c1), up)
         self._brake_xr = xr
 
     def _tracking(self, ef: float, xr_rate: float) -> bool:
@@ -889,25 +886,18 @@ class EtcSlidingModeController:
         if xr != self._brake_xr:
             self._set_braking(xr)
         if self.reference.ramp_samples or self.reference.ramp_rate != 0.0:  # a ramp or its first frame: one a_b
-            if e > self.knee:
-                root = math.sqrt(self.two_braking * e)
-                phi = root - self.offset
-                slope = self.braking / root
-            elif e < -self.knee:
-                root = math.sqrt(-self.two_braking * e)
-                phi = self.offset - root
-                slope = self.braking / root
-            else:
-                phi = self.c1 * e
-                slope = self.c1
-        elif e > self.knee_down:
-            root = math.sqrt(self.two_braking_down * e)
-            phi = root - self.offset_down
-            slope = self.braking_down2 / root
-        elif e < -self.knee_up:
-            root = math.sqrt(-self.two_braking_up * e)
-            phi = self.offset_up - root
-            slope = self.braking_up2 / root
+            down = up = self._curve
+        else:
+            down, up = self._curve_down, self._curve_up
+        # each curve: (knee, 2·a_b, a_b/(2·C1), a_b)
+        if e > down[0]:
+            root = math.sqrt(down[1] * e)
+            phi = root - down[2]
+            slope = down[3] / root
+        elif e < -up[0]:
+            root = math.sqrt(-up[1] * e)
+            phi = up[2] - root
+            slope = up[3] / root
         else:
             phi = self.c1 * e
             slope = self.c1

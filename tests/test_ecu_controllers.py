@@ -115,9 +115,9 @@ def test_etc_smc_braking_curve_takes_the_spring_load_off_where_it_pulls_along_th
     braking: a_b stays."""
     ctl = EtcSlidingModeController()
     ctl._set_braking(20.0 * math.pi / 180.0)
-    assert ctl.braking_down2 < 0.85 * ctl.braking and ctl.braking_up2 == ctl.braking
+    assert ctl._curve_down[3] < 0.85 * ctl.braking and ctl._curve_up[3] == ctl.braking
     ctl._set_braking(8.0 * math.pi / 180.0)  # below limp-home the spring pushes up
-    assert ctl.braking_up2 < ctl.braking and ctl.braking_down2 == ctl.braking
+    assert ctl._curve_up[3] < ctl.braking and ctl._curve_down[3] == ctl.braking
     overshoot, settle = {}, {}
     for share in (1.0, 0.0):
         gains = EtcSmcGains.for_period(1e-3, braking_load_share=share)

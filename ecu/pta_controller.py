@@ -268,8 +268,6 @@ class PtaSmcGains:
     campaigns (50 instances), seeds 0/1/2 passed 39/40/32 with 0, 39/36/34 with 1, 40/40/33 with 0.5."""
     pulse_gain_bounds: tuple[float, float] = (0.6, 1.6)
     """Bounds of a measured pulse gain (ω² ±32 %, a_h ±32 %: 0.57–1.75 at the box's corners)."""
-    """Fraction by which the correcting pulse's jump may differ from the nominal model's (ω² and
-    2ζω of an instance are up to ±32 % off)."""
 
 
 class PtaModelCorrection:

@@ -46,7 +46,12 @@ SETTLE_LIMIT_S = 0.4
 """The vacuum stroke covers 90 % in 0.30 s (open loop): 0.4 s leaves a period or two to stop on target."""
 OVERSHOOT_LIMIT_DEG = 2.0
 STEADY_LIMIT_DEG = 1.0
-"""A 10 ms valve pulse moves the throttle by about a degree near the middle of the stroke."""
+"""The steady error asked of a cruise actuator, not a pulse quantum. One 10 ms valve pulse from
+rest moves the plate only 0.1-0.5 deg while it is open, but its rest angle, after the HOLD coast,
+by 1.5-6.1 deg (nominal actuator, leak off; the smaller of the two valves' moves is 1.5 deg at
+20 deg, 2.7 at 30, 2.8 at 40, 1.6 at 60). So a single pulse cannot put every rest within 1 deg in
+the middle of the stroke: there the ECU must stop the stroke within 1 deg or correct with a pulse
+pair, whose net move is the difference of two jumps (``PtaSmcGains``, the rest law)."""
 SWITCH_RATE_LIMIT_HZ = 10.0
 """Valve state changes per second over the whole test, from the hardware. The cruise-control
 actuator's solenoid valves pull in and drop out in about 5-10 ms [G], so a state that lasts

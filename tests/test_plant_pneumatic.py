@@ -167,3 +167,36 @@ def test_affine_flow_covers_all_damping_regimes(damping: float) -> None:
 def test_unknown_valve_state_is_rejected() -> None:
     with pytest.raises(ValueError, match="valve"):
         PneumaticActuator().set_valve(3)
+
+
+def pulse_moves(angle_deg: float, valve: int) -> tuple[float, float]:
+    """(move while the 10 ms pulse is open, rest-angle move after the HOLD coast), deg, leak off."""
+    from dataclasses import replace
+
+    plant = PneumaticActuator(replace(PtaParams(), hold_leak_rate_per_s=0.0, initial_angle_deg=angle_deg))
+    plant.set_valve(valve)
+    plant.advance_to(10 * MS)
+    during = plant.angle_deg - angle_deg
+    plant.set_valve(HOLD)
+    plant.advance_to(2000 * MS)
+    return during, plant.angle_deg - angle_deg
+
+
+def test_one_pulse_moves_the_rest_angle_by_more_than_twice_the_steady_limit_mid_stroke() -> None:
+    """The numbers of ``hil_tests.pta_scenarios.STEADY_LIMIT_DEG``'s docstring: a 10 ms pulse moves
+    the plate 0.1-0.5 deg while open and its rest angle 1.5-6.1 deg over 20-60 deg; at 30 and 40 deg
+    the smaller valve's move exceeds twice the 1 deg limit (a single pulse cannot land every rest)."""
+    from hil_tests.pta_scenarios import STEADY_LIMIT_DEG
+
+    smaller = {}
+    for angle in (20.0, 30.0, 40.0, 60.0):
+        moves = [pulse_moves(angle, valve) for valve in (VACUUM, VENT)]
+        for during, rest in moves:
+            assert 0.1 <= abs(during) <= 0.5
+            assert 1.45 <= abs(rest) <= 6.15
+        smaller[angle] = min(abs(rest) for _, rest in moves)
+    assert smaller[20.0] == pytest.approx(1.5, abs=0.05)
+    assert smaller[30.0] == pytest.approx(2.7, abs=0.06)
+    assert smaller[40.0] == pytest.approx(2.8, abs=0.05)
+    assert smaller[60.0] == pytest.approx(1.6, abs=0.05)
+    assert min(smaller[30.0], smaller[40.0]) > 2.0 * STEADY_LIMIT_DEG

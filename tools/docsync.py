@@ -17,7 +17,8 @@ a virtual-time run of a few scenarios is fine, a campaign is not; mark a
 section ``slow=True`` when it needs more than about 30 s). ``--fast`` leaves
 the slow sections out (writing and checking); the test checks them only with
 ``CANHIL_DOCSYNC_SLOW=1``. The slow ones here are ``canhil campaign
---instances 50`` and the margin search (minutes on two cores).
+--instances 50`` (seed 0, and seeds 1 and 2 for ``hil-campaign-seeds``) and the
+margin search (minutes on two cores).
 """
 
 from __future__ import annotations
@@ -146,18 +147,33 @@ def _render_scenario_vehicles() -> str:
 
 
 CAMPAIGN_INSTANCES = 50
+OTHER_SEEDS = (1, 2)
+"""Seeds of the campaigns beside seed 0's in ``hil-campaign-seeds`` (other vehicles, other noise)."""
 
 
-@functools.lru_cache(maxsize=1)
-def _campaign_summaries() -> list[Any]:
-    """``canhil campaign --instances 50`` (seed 0), run once per process for the sections that show it."""
+@functools.lru_cache(maxsize=1 + len(OTHER_SEEDS))
+def _campaign_summaries(seed: int = 0) -> list[Any]:
+    """``canhil campaign --instances 50 --seed SEED``, run once per process for the sections that show it."""
     import os
 
     from canhil.campaign.runner import campaign_base, campaign_scenarios, execute, plan, summarize
 
     scenarios = campaign_scenarios([])
-    results = execute(plan(scenarios, CAMPAIGN_INSTANCES, 0), campaign_base(0), jobs=os.cpu_count() or 1)
+    results = execute(plan(scenarios, CAMPAIGN_INSTANCES, seed), campaign_base(seed), jobs=os.cpu_count() or 1)
     return list(summarize(scenarios, results))
+
+
+def _render_campaign_seeds() -> str:
+    """Pass counts per scenario of the seed-0 campaign and of the same campaign drawn with ``OTHER_SEEDS``."""
+    seeds = (0, *OTHER_SEEDS)
+    runs = {seed: {s.scenario: s for s in _campaign_summaries(seed)} for seed in seeds}
+    names = [s.scenario for s in _campaign_summaries(0)]
+    head = "| scenario | " + " | ".join(f"seed {k}" for k in seeds) + " |\n|---|" + "---|" * len(seeds) + "\n"
+    rows = [f"| `{n}` | " + " | ".join(f"{runs[k][n].passed} / {runs[k][n].runs}" for k in seeds) + " |"
+            for n in names]
+    total = "| all | " + " | ".join(
+        f"{sum(s.passed for s in runs[k].values())} / {sum(s.runs for s in runs[k].values())}" for k in seeds) + " |"
+    return head + "\n".join(rows) + "\n" + total + "\n"
 
 
 def _render_campaign() -> str:
@@ -270,6 +286,7 @@ SECTIONS: dict[str, Section] = {
     "hil-scenario-vehicles": Section("docs/hil.md", _render_scenario_vehicles),
     "hil-campaign": Section("docs/hil.md", _render_campaign, slow=True),
     "readme-campaign-rates": Section("README.md", _render_campaign_rates, slow=True),
+    "hil-campaign-seeds": Section("docs/hil.md", _render_campaign_seeds, slow=True),
     "hil-margins": Section("docs/hil.md", _render_margins, slow=True),
     "plants-tolerance-etc": Section("docs/plants.md", lambda: _tolerance_table("etc")),
     "plants-tolerance-pta": Section("docs/plants.md", lambda: _tolerance_table("pta")),

@@ -96,6 +96,7 @@ def test_cli_campaign_writes_csv_plot_and_index(tmp_path: Path, capsys: pytest.C
     passed = sum(int(r["passed"]) for r in rows)
     assert code == (0 if passed == 4 else 1)
     assert f"{passed} passed, {4 - passed} failed" in out
+    assert "(1 scenario x 4 instances, seed 2)" in out  # the sample drawn is named
     assert "traction_wet: most influential" in out and "worst instance" in out
     for r in rows:  # the failed verdicts are those of a failing run only
         assert (r["failed"] == "") == (r["passed"] == "1")

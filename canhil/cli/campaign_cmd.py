@@ -92,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
     index = write_index(summaries, args.out, command=command, plots=plots, wall_s=wall, where=where)
     total = sum(s.runs for s in summaries)
     passed = sum(s.passed for s in summaries)
-    print(f"\n{total} runs ({len(summaries)} scenarios x {args.instances} instances) on {where} in {wall:.1f} s; "
+    kinds = f"{len(summaries)} scenario{'s' if len(summaries) != 1 else ''}"
+    print(f"\n{total} runs ({kinds} x {args.instances} instances, seed {args.seed}) on {where} in {wall:.1f} s; "
           f"{args.out / 'campaign.csv'}, {index}")
     print(f"{passed} passed, {total - passed} failed")
     return 0 if passed == total else 1

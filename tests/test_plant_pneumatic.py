@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -171,8 +172,6 @@ def test_unknown_valve_state_is_rejected() -> None:
 
 def pulse_moves(angle_deg: float, valve: int) -> tuple[float, float]:
     """(move while the 10 ms pulse is open, rest-angle move after the HOLD coast), deg, leak off."""
-    from dataclasses import replace
-
     plant = PneumaticActuator(replace(PtaParams(), hold_leak_rate_per_s=0.0, initial_angle_deg=angle_deg))
     plant.set_valve(valve)
     plant.advance_to(10 * MS)

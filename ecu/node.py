@@ -131,6 +131,7 @@ class EcuNode(Node):
         self._last_run_ns: int | None = None
         self._error_marks: dict[str, tuple[int, int]] = {}
         self._rejected_marks: dict[str, int] = {}
+        self._timeout_marks: dict[str, int] = {}
         self.control_output = 0.0
         self.setpoint_deg = 0.0
         self.estimates = {"PlateSpeedEstimate": 0.0, "TireForceEstimate": 0.0,
@@ -157,6 +158,7 @@ class EcuNode(Node):
         self._error_marks[message] = (c["crc"] + c["dlc"],
                                       c["counter_repeated"] + c["counter_skipped"] + c["counter_jump"])
         self._rejected_marks[message] = monitor.rejected
+        self._timeout_marks[message] = monitor.timeouts
         return monitor
 
     def _flag_errors(self, monitor: RxMonitor) -> None:
@@ -184,7 +186,10 @@ class EcuNode(Node):
                      and (monitor.timeout_ns is None or t_ns - last <= monitor.timeout_ns))
                     or monitor.is_valid(t_ns)):
                 ok = False
-                if monitor.is_timed_out(t_ns):
+                # timed out now, or since the last status frame: a late frame that arrives while the
+                # ECU's own process was late notes the timeout on receive, and the input is still
+                # recovering (a good streak too short) when the next step runs
+                if monitor.is_timed_out(t_ns) or monitor.timeouts != self._timeout_marks[monitor.codec.name]:
                     self.faults["FaultTimeout"] = 1
                 self._flag_errors(monitor)
             elif monitor.rejected != self._rejected_marks[monitor.codec.name]:
@@ -259,6 +264,8 @@ class EcuNode(Node):
         if self.mode != MODE_FALLBACK:
             for key in self.faults:
                 self.faults[key] = 0
+            for name, monitor in self.monitors.items():
+                self._timeout_marks[name] = monitor.timeouts
         self._reported_fallback = False
         return values
 

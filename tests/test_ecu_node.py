@@ -288,3 +288,39 @@ def test_param_overrides_keep_the_field_types() -> None:
     assert rest == {"not_a_field": 1.0}
     with pytest.raises(UserError, match="rest_wait=4.5"):
         _apply(PtaSmcGains(), {"rest_wait": 4.5})
+
+
+def test_a_timeout_noted_only_on_the_late_frame_is_reported_in_the_fallback(network: Network) -> None:
+    """The ECU's own process was late: no step ran while ``PTA_Sensor`` timed out, so the late frame itself
+    notes the timeout (``RxMonitor.receive``) and the next step finds the input valid in time but still
+    recovering (one good frame of the two). It falls back, and reports ``FaultTimeout`` for it, as for a
+    timeout a step saw (a fallback with no fault flag at all was what a VM run of the README recipe showed)."""
+    ecu = PtaEcuNode(network, default_setpoint_deg=30.0)
+    sent: list[object] = []
+
+    class Port:
+        def send(self, frame: object) -> None:
+            sent.append(frame)
+
+    ecu.attach(Port())
+    codec = network["PTA_Sensor"]
+
+    def frame(t_ms: int, counter: int) -> None:
+        ecu.sensor.receive(t_ms * MS, codec.encode({"ThrottleAngle": 30.0}, counter))
+
+    for k in range(5):  # in time: closed loop
+        frame(10 * k, k)
+        ecu._run(10 * k * MS + 2 * MS)
+    assert ecu.mode == MODE_CLOSED_LOOP
+    ecu._status(45 * MS)
+    frame(90, 5)  # 50 ms after the last one (the timeout is 3 cycles); no step ran in between
+    ecu._run(92 * MS)
+    status = ecu._status(95 * MS)
+    assert ecu.mode == MODE_FALLBACK and ecu.sensor.timeouts == 1
+    assert (status["Mode"], status["FaultTimeout"], status["FaultCrc"], status["FaultCounter"]) == (
+        MODE_FALLBACK, 1.0, 0.0, 0.0)
+    frame(100, 6)  # the second good frame: recovered, and the next status frames are clean
+    ecu._run(102 * MS)
+    assert ecu.mode == MODE_CLOSED_LOOP
+    ecu._status(105 * MS)
+    assert ecu._status(115 * MS)["FaultTimeout"] == 0.0

@@ -317,7 +317,9 @@ def test_schedule_keeps_the_agreed_time_zero_when_the_process_starts_late(networ
     zero_at = time.monotonic_ns() - (time.time() - start_at) * 1e9
     assert runtime.stale_dropped == 3
     assert runtime.wall0 == start_at
-    assert runtime.woke_late_s >= 0.004
+    # the three stale reads sleep 4.5 ms after start_at was taken 3 ms ahead: at least 1.5 ms late, whatever
+    # else the set-up costs (a bound of 4 ms counted on the rest of the set-up and failed at 3.65 ms)
+    assert runtime.woke_late_s >= 3 * 0.0015 - 0.003
     assert abs(runtime.t0_ns - zero_at) < 1e6, (runtime.t0_ns - zero_at) / 1e6
 
 

@@ -296,11 +296,9 @@ def test_a_timeout_noted_only_on_the_late_frame_is_reported_in_the_fallback(netw
     recovering (one good frame of the two). It falls back, and reports ``FaultTimeout`` for it, as for a
     timeout a step saw (a fallback with no fault flag at all was what a VM run of the README recipe showed)."""
     ecu = PtaEcuNode(network, default_setpoint_deg=30.0)
-    sent: list[object] = []
-
-    class Port:
+    class Port:  # the ECU's frames go nowhere: the test reads its state and status values
         def send(self, frame: object) -> None:
-            sent.append(frame)
+            pass
 
     ecu.attach(Port())
     codec = network["PTA_Sensor"]

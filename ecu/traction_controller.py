@@ -176,7 +176,11 @@ class WheelForceEstimator:
                  inertia_trust_share: float = 0.1, hold_follow_s: float = 0.0,
                  hold_tau_s: float = 0.0, hold_restore_bias: bool = False,
                  hold_fit_tau_s: float = 0.0, hold_fit_min: int = 5,
-                 hold_jump_n: float = 0.0, hold_scale: bool = False) -> None:
+                 hold_jump_n: float = 0.0, hold_scale: bool = False,
+                 box_fusion: bool = False, route_range: tuple[float, float] = (1.0, 1.0),
+                 mass_max: float = 1.0, ratio_memory_s: float = 1.0,
+                 ratio_min_n: float = 1000.0, ratio_prior_n: float = 10.0,
+                 hold_mass_share: float = 1.0) -> None:
         self.nominal = nominal
         self.torque_map = torque_map
         self.period_s = period_s
@@ -218,6 +222,14 @@ class WheelForceEstimator:
         self.hold_jump_n = hold_jump_n
         self.hold_scale = hold_scale
         self.bias_gain = -math.expm1(-period_s / bias_tau_s)
+        self.box_fusion = box_fusion
+        self.route_log_lo = math.log(route_range[0])
+        self.route_log_hi = math.log(route_range[1])
+        self.mass_log_max = math.log(mass_max)
+        self.ratio_decay = math.exp(-period_s / ratio_memory_s)
+        self.ratio_min_n = ratio_min_n
+        self.ratio_prior_n = ratio_prior_n
+        self.hold_mass_share = hold_mass_share
         self.output_gain = -math.expm1(-period_s / output_tau_s) if output_tau_s > 0.0 else 1.0
         self.multiplier_slow = LowPass(vehicle_tau_s, period_s)
         self.reset()
@@ -252,7 +264,17 @@ class WheelForceEstimator:
         self.trusted = False
         self._force = 0.0
         self._target = 0.0
+        self._correction = 0.0
         self.multiplier_slow.value = 1.0
+        # the ratio of the vehicle route to the torque route, as a least-squares fit of
+        # F_V = ρ·F_T over the trusted samples, starting from a prior of ratio_prior_n samples of
+        # ratio_min_n at the box's central ratio
+        centre = 0.5 * (self.route_log_lo + self.route_log_hi) - 0.5 * self.mass_log_max
+        self._s_tt = self.ratio_prior_n * self.ratio_min_n**2
+        self._s_vt = math.exp(centre) * self._s_tt
+        self.route_scale = 1.0
+        self.mass_scale = 1.0
+        self._fuse()
 
     @property
     def force(self) -> float:
@@ -273,7 +295,8 @@ class WheelForceEstimator:
     def torque_correction(self) -> float:
         """Torque-map error implied by the applied bias, N·m (ΔT = w_v·bias·r_e/(K_g·ū))."""
         u = self.multiplier_slow.value
-        return self.vehicle_weight * self.bias * self.radius / (self.gear * u) if u > 0.05 else 0.0
+        correction = self._correction if self.box_fusion else self.vehicle_weight * self.bias
+        return correction * self.radius / (self.gear * u) if u > 0.05 else 0.0
 
     def update(self, engine_rpm: float, throttle_deg: float,
                vehicle_speed_m_s: float | None = None,
@@ -386,8 +409,16 @@ class WheelForceEstimator:
                     else:
                         self.vehicle_lag += self.vehicle_gain * (force_v - blend - self.vehicle_lag)
                         self.bias += self.bias_gain * (self.vehicle_lag - self.bias)
+                    if self.box_fusion and trusted and not self.holding and blend > self.ratio_min_n:
+                        decay = self.ratio_decay
+                        self._s_tt = decay * self._s_tt + blend * blend
+                        self._s_vt = decay * self._s_vt + force_v * blend
+                        self._fuse()
                 weight = 1.0 if self.holding else self.vehicle_weight
                 target = blend + weight * self.bias
+                if self.box_fusion:
+                    target *= self.mass_scale if self.holding else self.route_scale
+                    self._correction = target - blend
                 if not self.holding:
                     # the published estimate over the vehicle route (its mass and drag error as
                     # the trusted torque route sees it), three periods old (before a step)
@@ -402,6 +433,8 @@ class WheelForceEstimator:
                     if self.holding and fit.count >= self.hold_fit_min:
                         v_fit = fit.value
                         target = self._hold_ratio * self.mass * (fit.slope + self.drag_per_mass * v_fit * v_fit)
+                        if self.box_fusion:
+                            target *= self.mass_scale
                 self._target = target
                 self._force += self.output_gain * (target - self._force)
                 if (self.clamp_traction and wheel_speed_m_s is not None and vehicle_speed_m_s is not None
@@ -419,6 +452,35 @@ class WheelForceEstimator:
         self._torque_prev = torque
         self._torque = torque
         return self._force
+
+    def _fuse(self) -> None:
+        """Scale the routes by the vehicle the two of them and the tolerance box allow.
+
+        With ``k`` the engine's torque over the ECU's map, ``ρ_r`` its wheel radius over the ECU's and
+        ``μ`` its mass over the ECU's, the torque route reads ``F·ρ_r/k`` and the vehicle route
+        ``F/μ`` (drag aside). Their ratio ``ρ = k/(μ·ρ_r)`` is observable, ``q = ln(k/ρ_r)`` and
+        ``ln μ`` separately are not: any ``q`` in ``[ln ρ, ln ρ + ln μ_max]`` inside the box's
+        ``[ln(k_min/ρ_r,max), ln(k_max/ρ_r,min)]`` explains the same samples. The estimate is the
+        middle of that interval (in logarithms: the smallest worst-case relative error over the
+        vehicles it cannot tell apart), so ``F̂ = e^q̂·F_T`` while the torque route is trusted and
+        ``F̂ = e^(q̂ − ln ρ)·F_V`` in a hold. ``route_scale`` converts the blended estimate
+        ``F_T·(1 − w + w·ρ)`` to the former, ``mass_scale`` (in ``[1, μ_max]``) the vehicle route to
+        the latter.
+        """
+        rho = self._s_vt / self._s_tt
+        log_rho = math.log(min(max(rho, 0.25), 4.0))
+        lo = max(log_rho, self.route_log_lo)
+        hi = min(log_rho + self.mass_log_max, self.route_log_hi)
+        q = 0.5 * (lo + hi) if lo <= hi else (self.route_log_hi if log_rho > self.route_log_hi
+                                              else self.route_log_lo)
+        w = self.vehicle_weight
+        self.route_scale = math.exp(q) / max(1.0 - w + w * rho, 0.25)
+        self.mass_scale = math.exp(self.hold_mass_share * min(max(q - log_rho, 0.0), self.mass_log_max))
+
+    @property
+    def ratio(self) -> float:
+        """The fitted ratio ρ of the vehicle route to the torque route (see :meth:`_fuse`)."""
+        return self._s_vt / self._s_tt
 
     def restart_fit(self) -> None:
         """A force step is likely now (a spin-up): the vehicle line fit forgets the past."""
@@ -549,6 +611,32 @@ class TractionSmcGains:
     (a mass error learned against the torque route). Measured: median force-estimate error over
     those 51 runs 0.078 against 0.097, but 48 against 49 passed (a torque or radius error then
     passes into the fit), so off."""
+    box_fusion: bool = True
+    """Scale the estimate by the vehicle the two routes and the tolerance box allow
+    (:meth:`WheelForceEstimator._fuse`): the ratio of the vehicle route to the torque route is
+    fitted over the trusted samples, and the torque scale over the radius scale is taken as the
+    middle of what that ratio leaves possible inside the box. The routes alone cannot separate a
+    heavy car from a strong engine: the blend read 0.82–0.86 of the true force on a car with mass
+    × 1.25, torque × 1.1 and radius × 0.97 (``traction_wet``, force-estimate error 0.171)."""
+    torque_scale_range: tuple[float, float] = (0.9, 1.1)
+    radius_scale_range: tuple[float, float] = (0.97, 1.03)
+    mass_scale_max: float = 1.25
+    """The tolerances the ECU is designed for (the vehicle's specification, not its instance): engine
+    torque over the map, wheel radius over the nominal, vehicle mass over the nominal (unladen)."""
+    ratio_memory_s: float = 1.0
+    """Memory of the ratio fit (over the samples it takes: trusted, not held, force above
+    ``ratio_min_n``)."""
+    ratio_min_n: float = 1000.0
+    ratio_prior_n: float = 10.0
+    """The fit starts from this many samples of ``ratio_min_n`` at the box's central ratio."""
+    hold_mass_share: float = 0.5
+    """The share (in logarithms) of the fused mass scale applied to the vehicle route in a hold. There
+    the vehicle route carries the estimate alone, mostly on ice, where a light car with a weak engine
+    and its twin, a heavy car with a strong one, read the same ratio: the full scale (1) reads the
+    light car's ice force up to 12 % high, none (0) the heavy car's 20 % low. Campaigns of
+    ``traction_snow traction_wet traction_mu_jump traction_dry``, 50 instances, seeds 0–4 (1,000 runs
+    with the baselines): 1 passes 971, 0.5 976, 0 971; without the fusion (``box_fusion=0``) 968, 15
+    of them failing the force-estimate verdict (4 with 0.5)."""
     held_unfiltered: bool = True
     """In a hold the controller's unfiltered force is what the output filter follows (the line fit),
     not the held blend (see :attr:`WheelForceEstimator.unfiltered`)."""
@@ -740,7 +828,13 @@ class TractionSlidingModeController:
                                              hold_follow_s=g.hold_follow_s, hold_tau_s=g.hold_tau_s,
                                              hold_restore_bias=g.hold_restore_bias,
                                              hold_fit_tau_s=g.hold_fit_tau_s, hold_fit_min=g.hold_fit_min,
-                                             hold_jump_n=g.hold_jump_n, hold_scale=g.hold_scale)
+                                             hold_jump_n=g.hold_jump_n, hold_scale=g.hold_scale,
+                                             box_fusion=g.box_fusion,
+                                             route_range=(g.torque_scale_range[0] / g.radius_scale_range[1],
+                                                          g.torque_scale_range[1] / g.radius_scale_range[0]),
+                                             mass_max=g.mass_scale_max, ratio_memory_s=g.ratio_memory_s,
+                                             ratio_min_n=g.ratio_min_n, ratio_prior_n=g.ratio_prior_n,
+                                             hold_mass_share=g.hold_mass_share)
         self.slow_force = LowPass(max(g.equivalent_tau_s, 1e-9), period_s)
         self.memory_decay = math.exp(-period_s / g.peak_memory_s)
         self.radius = self.nominal.wheel_radius_m

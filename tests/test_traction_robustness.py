@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import pytest
 
 from canhil.runner.scenario import RunConfig, RunResult, load_scenarios
+from ecu.nominal import TractionNominal, engine_torque_map
+from ecu.traction_controller import TractionSmcGains, WheelForceEstimator
 from hil_tests.traction_scenarios import ACTIVITY_LIMIT
 from plant_emulator.tolerances import DEFAULT_VEHICLES, TRACTION_BOX
 
@@ -211,3 +214,55 @@ def test_spin_up_on_ice_is_held_not_read_from_the_torque_equation(tmp_path: Path
     read = run("traction_mu_jump", vehicle, tmp_path / "read", params={"spin_inertia_uncertainty": 0.0}, seed=9)
     assert verdict(held, "force estimate error") <= 0.15
     assert verdict(read, "force estimate error") > 0.15
+
+
+# the heavy car with a strong engine and small tires, and its twin (a light car, a weak engine, big
+# tires): the ratio of the two force routes is the same within 0.2 %, so no estimator can tell them
+# apart; seed 4's instances 9 and 7 of ``canhil campaign traction_wet traction_mu_jump``
+HEAVY_STRONG = {"vehicle_mass": 1.25, "wheel_radius": 0.97, "wheel_inertia": 0.8, "engine_inertia": 0.85,
+                "shaft_stiffness": 0.7, "shaft_damping": 1.5, "drag": 1.3, "engine_torque": 1.1}
+
+
+def test_box_fusion_reads_the_heavy_strong_car_inside_the_limit(tmp_path: Path) -> None:
+    """Without the fusion the estimate is 0.7 of the torque route (F·ρ_r/k = 0.88 F) and 0.3 of the
+    vehicle route (F/μ = 0.8 F): 16 % low, and the verdict fails; with it the two routes' ratio
+    and the box put the estimate in the middle of what the ratio allows."""
+    fused = run("traction_wet", HEAVY_STRONG, tmp_path / "fused", seed=13)
+    blend = run("traction_wet", HEAVY_STRONG, tmp_path / "blend", seed=13, params={"box_fusion": 0.0})
+    assert verdict(blend, "force estimate") > 0.15
+    assert verdict(fused, "force estimate") < 0.14
+    assert fused.passed, [str(v) for v in fused.verdicts if not v.passed]
+
+
+def test_box_fusion_takes_the_middle_of_what_the_route_ratio_allows() -> None:
+    """:meth:`WheelForceEstimator._fuse`: twins at the two ends of the interval the fitted ratio leaves
+    err by the same factor in opposite directions, and the hold's mass scale stays in [1, μ_max]."""
+    g = TractionSmcGains()
+    nominal = TractionNominal()
+    est = WheelForceEstimator(nominal, engine_torque_map(nominal), 0.01, vehicle_weight=g.vehicle_weight,
+                              box_fusion=True, route_range=(0.9 / 1.03, 1.1 / 0.97), mass_max=1.25,
+                              hold_mass_share=1.0)
+    w = g.vehicle_weight
+    for k, r, mu in [(1.1, 0.97, 1.25), (1.0, 1.0, 1.0), (0.9, 1.03, 1.0), (1.06, 0.985, 1.12)]:
+        rho = k / (mu * r)
+        est._s_vt, est._s_tt = rho, 1.0
+        est._fuse()
+        torque_route, vehicle_route = r / k, 1.0 / mu          # each over the true force
+        published = est.route_scale * (torque_route * (1.0 - w) + w * vehicle_route)
+        held = est.mass_scale * vehicle_route
+        assert published == pytest.approx(held, rel=1e-9)      # one estimate of one force
+        assert 1.0 <= est.mass_scale <= 1.25
+        lo = max(math.log(rho), math.log(0.9 / 1.03))
+        hi = min(math.log(rho * 1.25), math.log(1.1 / 0.97))
+        # the middle of [lo, hi]: the worst relative error over the twins, e^(±(hi − lo)/2)
+        assert math.log(published * k / r) == pytest.approx(0.5 * (lo + hi), abs=1e-9)
+        assert abs(math.log(published)) <= 0.5 * (hi - lo) + 1e-9
+
+
+def test_the_ecus_design_tolerances_are_the_vehicle_box() -> None:
+    """The fusion assumes the specification's spread (the ECU cannot import the plant's box)."""
+    g = TractionSmcGains()
+    dims = {d.name: d for d in TRACTION_BOX.dimensions}
+    assert (dims["engine_torque"].lo, dims["engine_torque"].hi) == g.torque_scale_range
+    assert (dims["wheel_radius"].lo, dims["wheel_radius"].hi) == g.radius_scale_range
+    assert (dims["vehicle_mass"].lo, dims["vehicle_mass"].hi) == (1.0, g.mass_scale_max)

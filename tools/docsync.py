@@ -17,7 +17,8 @@ a virtual-time run of a few scenarios is fine, a campaign is not; mark a
 section ``slow=True`` when it needs more than about 30 s). ``--fast`` leaves
 the slow sections out (writing and checking); the test checks them only with
 ``CANHIL_DOCSYNC_SLOW=1``. The slow ones here are ``canhil campaign
---instances 50`` (seed 0, and seeds 1 and 2 for ``hil-campaign-seeds``) and the
+--instances 50`` (seed 0, and seeds 1 and 2 for ``hil-campaign-seeds``), the traction
+campaigns of seeds 0-4 with and without the box fusion (``ecu-traction-fusion``) and the
 margin search (minutes on two cores).
 """
 
@@ -207,6 +208,49 @@ def _render_ecu_campaign(prefix: str) -> str:
     return "| scenario | vehicles passed | failed verdicts (runs) |\n|---|---|---|\n" + "\n".join(rows) + "\n"
 
 
+TRACTION_SEEDS = (0, 1, 2, 3, 4)
+"""Seeds of the traction campaigns of ``ecu-traction-fusion``."""
+FORCE_VERDICT = "force estimate error (RMS / TireForceMax)"
+
+
+def _traction_summaries(seed: int, params: tuple[tuple[str, float], ...]) -> list[Any]:
+    """``canhil campaign traction_snow traction_wet traction_mu_jump traction_dry --instances 50 --seed SEED``
+    with ``params`` (``--param``)."""
+    import os
+
+    from canhil.campaign.runner import campaign_base, campaign_scenarios, execute, plan, summarize
+
+    scenarios = campaign_scenarios(["traction_snow", "traction_wet", "traction_mu_jump", "traction_dry"])
+    results = execute(plan(scenarios, CAMPAIGN_INSTANCES, seed), campaign_base(seed, dict(params)),
+                      jobs=os.cpu_count() or 1, desc=f"traction seed {seed}")
+    return list(summarize(scenarios, results))
+
+
+def _render_traction_fusion() -> str:
+    """The traction campaigns of ``TRACTION_SEEDS`` with the force estimate's box fusion and without it
+    (``--param box_fusion=0``): pass counts and the runs failing the force-estimate verdict."""
+    head = ("| seed | snow | wet | mu_jump | dry | all | force-estimate failures | "
+            "all, `box_fusion=0` | force-estimate failures, `box_fusion=0` |\n"
+            "|---|---|---|---|---|---|---|---|---|\n")
+    rows, totals = [], [0, 0, 0, 0, 0]
+    for seed in TRACTION_SEEDS:
+        on = _traction_summaries(seed, ())
+        off = _traction_summaries(seed, (("box_fusion", 0.0),))
+
+        def force(summaries: list[Any]) -> int:
+            return sum(dict(s.failed_counts()).get(FORCE_VERDICT, 0) for s in summaries)
+
+        n_on, n_off = sum(s.passed for s in on), sum(s.passed for s in off)
+        runs = sum(s.runs for s in on)
+        f_on, f_off = force(on), force(off)
+        for i, v in enumerate((n_on, f_on, n_off, f_off, runs)):
+            totals[i] += v
+        rows.append(f"| {seed} | " + " | ".join(str(s.passed) for s in on)
+                    + f" | {n_on} / {runs} | {f_on} | {n_off} / {runs} | {f_off} |")
+    rows.append(f"| all | | | | | {totals[0]} / {totals[4]} | {totals[1]} | {totals[2]} / {totals[4]} | {totals[3]} |")
+    return head + "\n".join(rows) + "\n"
+
+
 MARGIN_TOLERANCE = 0.03
 MARGIN_STEPS = 8
 
@@ -300,6 +344,7 @@ SECTIONS: dict[str, Section] = {
     "ecu-etc-campaign": Section("docs/ecu.md", lambda: _render_ecu_campaign("etc_"), slow=True),
     "ecu-pta-campaign": Section("docs/ecu.md", lambda: _render_ecu_campaign("pta_"), slow=True),
     "ecu-traction-campaign": Section("docs/ecu.md", lambda: _render_ecu_campaign("traction_"), slow=True),
+    "ecu-traction-fusion": Section("docs/ecu.md", _render_traction_fusion, slow=True),
     "dut-contract-ecu-etc": Section("docs/dut.md", lambda: _render_dut_contract("ecu", "etc")),
     "dut-contract-plant-etc": Section("docs/dut.md", lambda: _render_dut_contract("plant", "etc")),
 }

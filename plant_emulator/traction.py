@@ -642,7 +642,9 @@ class TractionVehicle:
         x = self.state
         while t < end:
             remaining = end - t
-            count = math.ceil(remaining / hmax - 1e-9)
+            # at least one step: the sum t + (end - t) can round one ulp below end (t < end / 2, early in a
+            # real-time run: a model at 0.495 ms asked for 1.885 ms), and that ulp gives a count of 0
+            count = max(1, math.ceil(remaining / hmax - 1e-9))
             h = remaining / count
             if by_time and t + h >= self._next_change:
                 h = self._next_change - t

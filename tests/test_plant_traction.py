@@ -177,6 +177,22 @@ def test_ros2_error_falls_with_the_step() -> None:
     assert np.all(errors[1] < errors[0] / 3), errors
 
 
+def test_advance_to_lands_on_a_time_a_rounded_sum_falls_short_of() -> None:
+    """From 495186 ns to 1885304 ns the one sub-step's t + (end - t) rounds one ulp below end (t < end/2):
+    the ulp left over is integrated, not a division by a step count of 0 (a real-time run's plant process
+    died of it at its start: frames and late tasks put the model at such instants, virtual time never does)."""
+    car = TractionVehicle()
+    car.advance_to(495_186)
+    car.advance_to(1_885_304)
+    assert car.t_ns == 1_885_304
+    assert all(math.isfinite(x) for x in car.state)
+    for start in range(10_000, 650_000, 997):  # one sub-step from below end/2: 39 of these 642 fell short
+        car = TractionVehicle()
+        car.advance_to(start)
+        car.advance_to(3 * start)
+        assert car.t_ns == 3 * start
+
+
 def test_time_schedule_switches_surface_at_its_instant() -> None:
     plant = TractionVehicle(TractionParams(), SurfaceSchedule.parse("WET,ICE@0.5,DRY@1.25"))
     plant.set_pedal(30.0)

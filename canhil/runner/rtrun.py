@@ -430,7 +430,17 @@ def run_realtime(
                 errors.append(f"{role} process was killed but exited {proc.returncode}")
             continue
         if proc.returncode != 0:
-            errors.append(f"{role} process exited {proc.returncode}: {err.strip()[-2000:]}")
+            text = err.strip()
+            # the exception's own line first: a one-line summary (pytest's -ra) cut at the terminal width
+            # still shows it; the whole stderr is kept beside the logs
+            last = text.splitlines()[-1] if text else "nothing on stderr"
+            saved = out_dir / f"realtime-{role.lower()}-{proc.pid}.stderr"
+            try:
+                saved.write_text(err)
+                where = f"; its stderr: {saved}"
+            except OSError as exc:
+                where = f"; its stderr could not be saved: {exc}"
+            errors.append(f"{role} process exited {proc.returncode} ({last}{where}): {text[-2000:]}")
     if errors:
         raise CanhilError("real-time run failed: " + "; ".join(errors))
     timing: dict[str, Any] = {}

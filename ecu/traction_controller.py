@@ -165,6 +165,10 @@ class WheelForceEstimator:
         learned drift) before it is frozen.
     hold_tau_s, hold_restore_bias, hold_fit_tau_s, hold_fit_min, hold_jump_n, hold_scale
         The hold (see :class:`TractionSmcGains` of the same names).
+    box_fusion, route_range, mass_max, ratio_memory_s, ratio_min_n, ratio_prior_n, hold_mass_share
+        The fusion with the tolerance box (:meth:`_fuse`): ``route_range`` the range of the
+        engine's torque over its radius (each over the ECU's), ``mass_max`` the largest mass over
+        the ECU's; the rest as in :class:`TractionSmcGains`.
     """
 
     def __init__(self, nominal: TractionNominal, torque_map: TorqueMap, period_s: float,
@@ -462,10 +466,13 @@ class WheelForceEstimator:
         ``ln μ`` separately are not: any ``q`` in ``[ln ρ, ln ρ + ln μ_max]`` inside the box's
         ``[ln(k_min/ρ_r,max), ln(k_max/ρ_r,min)]`` explains the same samples. The estimate is the
         middle of that interval (in logarithms: the smallest worst-case relative error over the
-        vehicles it cannot tell apart), so ``F̂ = e^q̂·F_T`` while the torque route is trusted and
-        ``F̂ = e^(q̂ − ln ρ)·F_V`` in a hold. ``route_scale`` converts the blended estimate
-        ``F_T·(1 − w + w·ρ)`` to the former, ``mass_scale`` (in ``[1, μ_max]``) the vehicle route to
-        the latter.
+        vehicles it cannot tell apart), so ``F̂ = e^q̂·F_T`` while the torque route is trusted.
+        ``route_scale`` converts the blended estimate ``F_T·(1 − w + w·ρ)`` to it. In a hold the
+        vehicle route is scaled by ``mass_scale = e^(s·(q̂ − ln ρ))``, ``s`` = ``hold_mass_share``
+        (1: the same estimate of the mass as the trusted route's, in ``[1, μ_max]``). Both routes
+        are (17) on an equation of (48). The fit takes the unfiltered vehicle route: its noise (the
+        differentiated speed), white and uncorrelated with the torque route, averages out of
+        ``Σ F_V·F_T / Σ F_T²``.
         """
         rho = self._s_vt / self._s_tt
         log_rho = math.log(min(max(rho, 0.25), 4.0))

@@ -216,16 +216,17 @@ def test_spin_up_on_ice_is_held_not_read_from_the_torque_equation(tmp_path: Path
     assert verdict(read, "force estimate error") > 0.15
 
 
-# the heavy car with a strong engine and small tires, and its twin (a light car, a weak engine, big
-# tires): the ratio of the two force routes is the same within 0.2 %, so no estimator can tell them
-# apart; seed 4's instances 9 and 7 of ``canhil campaign traction_wet traction_mu_jump``
+# the heavy car with a strong engine and small tires (seed 4 instance 9 of ``canhil campaign traction_wet``):
+# the routes' ratio k/(μ·ρ_r) = 0.907 is also that of a light car with a weak engine (torque over radius
+# 0.907), so no estimator can tell the two apart
 HEAVY_STRONG = {"vehicle_mass": 1.25, "wheel_radius": 0.97, "wheel_inertia": 0.8, "engine_inertia": 0.85,
                 "shaft_stiffness": 0.7, "shaft_damping": 1.5, "drag": 1.3, "engine_torque": 1.1}
 
 
 def test_box_fusion_reads_the_heavy_strong_car_inside_the_limit(tmp_path: Path) -> None:
     """Without the fusion the estimate is 0.7 of the torque route (F·ρ_r/k = 0.88 F) and 0.3 of the
-    vehicle route (F/μ = 0.8 F): 16 % low, and the verdict fails; with it the two routes' ratio
+    vehicle route (F/μ = 0.8 F): 14 % low by that arithmetic (0.82–0.86 of the force measured), and the
+    verdict fails; with it the two routes' ratio
     and the box put the estimate in the middle of what the ratio allows."""
     fused = run("traction_wet", HEAVY_STRONG, tmp_path / "fused", seed=13)
     blend = run("traction_wet", HEAVY_STRONG, tmp_path / "blend", seed=13, params={"box_fusion": 0.0})

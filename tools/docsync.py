@@ -152,15 +152,18 @@ OTHER_SEEDS = (1, 2)
 """Seeds of the campaigns beside seed 0's in ``hil-campaign-seeds`` (other vehicles, other noise)."""
 
 
-@functools.lru_cache(maxsize=1 + len(OTHER_SEEDS))
-def _campaign_summaries(seed: int = 0) -> list[Any]:
-    """``canhil campaign --instances 50 --seed SEED``, run once per process for the sections that show it."""
+@functools.cache
+def _campaign_summaries(seed: int = 0, names: tuple[str, ...] = (),
+                        params: tuple[tuple[str, float], ...] = ()) -> list[Any]:
+    """``canhil campaign [NAMES...] --instances 50 --seed SEED [--param NAME=VALUE...]`` (every scenario with
+    a box when ``names`` is empty), run once per process for the sections that show it."""
     import os
 
     from canhil.campaign.runner import campaign_base, campaign_scenarios, execute, plan, summarize
 
-    scenarios = campaign_scenarios([])
-    results = execute(plan(scenarios, CAMPAIGN_INSTANCES, seed), campaign_base(seed), jobs=os.cpu_count() or 1)
+    scenarios = campaign_scenarios(list(names))
+    results = execute(plan(scenarios, CAMPAIGN_INSTANCES, seed), campaign_base(seed, dict(params)),
+                      jobs=os.cpu_count() or 1, desc=f"campaign seed {seed}")
     return list(summarize(scenarios, results))
 
 
@@ -211,19 +214,12 @@ def _render_ecu_campaign(prefix: str) -> str:
 TRACTION_SEEDS = (0, 1, 2, 3, 4)
 """Seeds of the traction campaigns of ``ecu-traction-fusion``."""
 FORCE_VERDICT = "force estimate error (RMS / TireForceMax)"
+TRACTION_SCENARIOS = ("traction_snow", "traction_wet", "traction_mu_jump", "traction_dry")
 
 
-def _traction_summaries(seed: int, params: tuple[tuple[str, float], ...]) -> list[Any]:
-    """``canhil campaign traction_snow traction_wet traction_mu_jump traction_dry --instances 50 --seed SEED``
-    with ``params`` (``--param``)."""
-    import os
-
-    from canhil.campaign.runner import campaign_base, campaign_scenarios, execute, plan, summarize
-
-    scenarios = campaign_scenarios(["traction_snow", "traction_wet", "traction_mu_jump", "traction_dry"])
-    results = execute(plan(scenarios, CAMPAIGN_INSTANCES, seed), campaign_base(seed, dict(params)),
-                      jobs=os.cpu_count() or 1, desc=f"traction seed {seed}")
-    return list(summarize(scenarios, results))
+def _force_failures(summaries: list[Any]) -> int:
+    """Runs failing the force-estimate verdict."""
+    return sum(dict(s.failed_counts()).get(FORCE_VERDICT, 0) for s in summaries)
 
 
 def _render_traction_fusion() -> str:
@@ -234,15 +230,11 @@ def _render_traction_fusion() -> str:
             "|---|---|---|---|---|---|---|---|---|\n")
     rows, totals = [], [0, 0, 0, 0, 0]
     for seed in TRACTION_SEEDS:
-        on = _traction_summaries(seed, ())
-        off = _traction_summaries(seed, (("box_fusion", 0.0),))
-
-        def force(summaries: list[Any]) -> int:
-            return sum(dict(s.failed_counts()).get(FORCE_VERDICT, 0) for s in summaries)
-
+        on = _campaign_summaries(seed, TRACTION_SCENARIOS)
+        off = _campaign_summaries(seed, TRACTION_SCENARIOS, (("box_fusion", 0.0),))
         n_on, n_off = sum(s.passed for s in on), sum(s.passed for s in off)
         runs = sum(s.runs for s in on)
-        f_on, f_off = force(on), force(off)
+        f_on, f_off = _force_failures(on), _force_failures(off)
         for i, v in enumerate((n_on, f_on, n_off, f_off, runs)):
             totals[i] += v
         rows.append(f"| {seed} | " + " | ".join(str(s.passed) for s in on)
